@@ -21,6 +21,8 @@ $(STAMP): pyproject.toml
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
 	$(PY) -m pip install -q -e '.[test]'
+	@# ur_rtde's control script, for the controller-side force guard (drivers/ur_guard.py)
+	$(PY) -m drivers.ur_guard fetch
 	@touch $(STAMP)
 
 test: $(STAMP)

@@ -24,6 +24,7 @@ __all__ = [
     "WrenchSample",
     "RobotMode",
     "SafetyMode",
+    "GuardState",
     "ArmState",
     "DeviceInfo",
     "SensorHealth",
@@ -110,6 +111,14 @@ class SafetyMode(enum.IntEnum):
         return self in (SafetyMode.NORMAL, SafetyMode.REDUCED)
 
 
+class GuardState(enum.IntEnum):
+    """The controller-side force guard's output register (``drivers.ur_guard``)."""
+
+    NOT_RUNNING = 0  #: no guard in the running script (or the script has not started)
+    ARMED = 1  #: the guard thread runs and watches the TCP force
+    TRIPPED = 2  #: the force exceeded the ceiling; the guard ended the program
+
+
 @dataclass(frozen=True, slots=True)
 class ArmState:
     """One arm state sample (RTDE output recipe), TCP in the base frame."""
@@ -128,6 +137,9 @@ class ArmState:
     joint_velocities_rad_s: Vec6 | None = None
     #: whether a program (ur_rtde's control script) is running
     program_running: bool | None = None
+    #: the controller-side force guard's register (``drivers.ur_guard.GuardState``: 0 none, 1 armed,
+    #: 2 tripped), None for arms without one
+    guard_state: int | None = None
 
 
 @dataclass(frozen=True, slots=True)

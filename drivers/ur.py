@@ -57,13 +57,15 @@ import os
 import socket
 import threading
 import time
+from pathlib import Path
 from typing import Any, Sequence
 
 from .base import Arm, ForceModeType, ForceTorqueSensor, RawWrench, Subscription, _Fanout
 from .clock import Clock, MonotonicClock
 from .errors import (ArmNotReady, ConnectionLost, DeviceNotFound, DeviceTimeout, DriverError, ProtectiveStop,
                      SpecError)
-from .types import ArmState, DeviceInfo, RobotMode, SafetyMode, SensorHealth, Vec3, Vec6
+from .types import ArmState, DeviceInfo, GuardState, RobotMode, SafetyMode, SensorHealth, Vec3, Vec6
+from .ur_guard import GUARD_REGISTER, control_script_path, guarded_control_script
 
 __all__ = ["URArm", "URForceTorqueSensor", "parse_ur_spec", "inspect_arm", "ArmReport", "RTDE_PORT",
            "DASHBOARD_PORT"]
@@ -81,7 +83,7 @@ _POLL_S = 0.0002
 _QUIET_FRACTION = 0.5
 _STATE_VARIABLES = ["timestamp", "actual_TCP_pose", "actual_TCP_speed", "actual_q", "actual_qd",
                     "actual_TCP_force", "robot_mode", "safety_mode", "safety_status_bits", "runtime_state",
-                    "robot_status_bits"]
+                    "robot_status_bits", f"output_int_register_{GUARD_REGISTER}"]
 _RUNTIME_PLAYING = 2
 
 
@@ -176,6 +178,7 @@ class _StatePoller:
             rmode = r.getRobotMode()
             smode = r.getSafetyMode()
             runtime = r.getRuntimeState()
+            guard = r.getOutputIntRegister(GUARD_REGISTER)
             if r.getTimestamp() == ts:  # nothing newer arrived while reading: one consistent sample
                 break
             ts = r.getTimestamp()
@@ -193,7 +196,8 @@ class _StatePoller:
             safety_mode = SafetyMode.UNDEFINED_SAFETY_MODE
         s = ArmState(self.clock.monotonic_ns(), self.seq, tuple(pose), tuple(speed), tuple(q),  # type: ignore[arg-type]
                      robot_mode, safety_mode, tcp_wrench=tuple(force), device_time_s=ts,  # type: ignore[arg-type]
-                     joint_velocities_rad_s=tuple(qd), program_running=int(runtime) == _RUNTIME_PLAYING)  # type: ignore
+                     joint_velocities_rad_s=tuple(qd), program_running=int(runtime) == _RUNTIME_PLAYING,  # type: ignore
+                     guard_state=int(guard))
         return s
 
     def _run(self) -> None:
@@ -275,11 +279,14 @@ class URArm(Arm):
     ``watchdog_hz``: arm the controller's RTDE watchdog at this rate (controller time); the
     controlling loop must then call :meth:`heartbeat` while it watches a motion (the probe
     routine does, every control period). ``feelit probe`` on a real arm uses 10 Hz.
+    ``controller_force_ceiling_n``: run :mod:`drivers.ur_guard`'s force ceiling on the
+    controller (ur_rtde's control script with the guard thread, uploaded at connect); the
+    guard's state is in every :attr:`ArmState.guard_state`. None: ur_rtde's script unchanged.
     """
 
     def __init__(self, host: str, clock: Clock | None = None, frequency: float = -1.0, *,
                  stale_after_s: float = 0.5, connect_timeout_s: float = 2.0, rt_priority: int = 0,
-                 watchdog_hz: float | None = None) -> None:
+                 watchdog_hz: float | None = None, controller_force_ceiling_n: float | None = None) -> None:
         if not host:
             raise ValueError("URArm needs a host name or IP address")
         if frequency != -1.0 and not (0 < frequency <= 500):
@@ -306,6 +313,14 @@ class URArm(Arm):
             raise ValueError(f"watchdog_hz must be in [1, 250] Hz (or None), got {watchdog_hz}")
         #: the controller stops the program when no RTDE input arrives this often (None: no watchdog)
         self.watchdog_hz = watchdog_hz
+        #: the controller-side force ceiling (N) of the uploaded script (None: no guard)
+        self.controller_force_ceiling_n = controller_force_ceiling_n
+        self._guard_script: str | None = None
+        if controller_force_ceiling_n is not None:
+            # built now, before any connection: a missing script file is bad set-up, not a device fault
+            self._guard_script = guarded_control_script(control_script_path().read_text(encoding="utf-8"),
+                                                        controller_force_ceiling_n)
+        self._guard_dir: Any = None
         self._heartbeat_ns = 0
         self._last_cmd_ns = 0
         #: the controller's cycle (s): consecutive commands are spaced by two of them, see _space()
@@ -372,6 +387,8 @@ class URArm(Arm):
                 if time.monotonic() > deadline:
                     raise ArmNotReady("ur_rtde's control script did not start on the controller")
                 s = self._poller.wait(s.seq, 1.0)
+            if self._guard_script is not None:
+                self._upload_guarded_script()
         except BaseException:
             self._teardown()
             raise
@@ -391,6 +408,33 @@ class URArm(Arm):
             raise DriverError(f"cannot parse PolyScope version {version_text!r}")
         self.polyscope_version = tuple(int(x) for x in m.groups())
         return self.polyscope_version[:2] >= want
+
+    def _upload_guarded_script(self) -> None:
+        """Replace ur_rtde's running control script by the same script with the force guard
+        (``setCustomScriptFile`` stops the running one and uploads the file, pre-processed as
+        ur_rtde's own), then wait until the guard reports ARMED in the state stream."""
+        import tempfile
+
+        self._guard_dir = tempfile.TemporaryDirectory(prefix="feelit-ur-guard-")
+        path = Path(self._guard_dir.name) / "rtde_control_guarded.script"
+        path.write_text(self._guard_script or "", encoding="utf-8")
+        self._c.setCustomScriptFile(str(path))
+        deadline = time.monotonic() + max(3.0, 2 * self.connect_timeout_s)
+        s = self._poller.wait(-1, 1.0)
+        while not (s.program_running and s.guard_state == GuardState.ARMED):
+            if time.monotonic() > deadline:
+                raise ArmNotReady(f"the controller-side force guard did not start on {self.host} (guard register "
+                                  f"output_int_register_{GUARD_REGISTER} = {s.guard_state}, program running "
+                                  f"{s.program_running}): check the controller log for a script error")
+            s = self._poller.wait(s.seq, 1.0)
+        # ur_rtde refuses every command while its own RTDE view still shows the program stopped
+        # (sendCommand checks runtime_state), and that view can lag the state stream read above
+        while not self._c.isProgramRunning():
+            if time.monotonic() > deadline:
+                raise ArmNotReady(f"ur_rtde does not see the guarded control script running on {self.host}")
+            time.sleep(0.002)
+        log.info("controller-side force guard armed on %s: the program halts above %.1f N of TCP force",
+                 self.host, self.controller_force_ceiling_n)
 
     # ------------------------------------------------------------------ RTDE watchdog
     def _start_watchdog(self) -> None:
@@ -463,6 +507,9 @@ class URArm(Arm):
             self._poller.r = None
         _release(self._c, self._r, self._db)
         self._c = self._r = self._db = None
+        if self._guard_dir is not None:
+            self._guard_dir.cleanup()
+            self._guard_dir = None
 
     def close(self) -> None:
         """Leave force mode, stop motion, end the control script and disconnect (safe to call twice)."""

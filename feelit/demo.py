@@ -298,7 +298,10 @@ def run_demo(opts: DemoOptions, out: TextIO | None = None) -> dict[str, Any]:
             cfg.validate(t)
         targets: list[Any] = []
         truth_of: dict[str, str] = {}  # region id -> the patch under it (ground truth: scoring only)
-        with URArm(rig.robot_host, clock=clock, watchdog_hz=rig.watchdog_hz) as arm, \
+        from .guard import controller_ceiling
+
+        with URArm(rig.robot_host, clock=clock, watchdog_hz=rig.watchdog_hz,
+                   controller_force_ceiling_n=controller_ceiling(cfg)) as arm, \
                 open_ft(rig.ft_spec, clock=clock, stale_after_s=cfg.safety.ft_stale_s) as ft:
             slog.add_device_info(arm.info, "arm")
             slog.add_device_info(ft.info, "ft")

@@ -28,6 +28,7 @@ import time
 from pathlib import Path
 from typing import Any, Iterator
 
+from .guard import controller_ceiling
 from .regions import add_region_arguments, region_config
 
 __all__ = ["register", "probe_cmd"]
@@ -122,7 +123,9 @@ def _hardware(args: argparse.Namespace) -> Iterator[tuple[Any, Any, Any, Any]]:
             ft_kw["sleep_after_open"] = 0  # the mock adapter does not reset on open (real ones may: keep python-can's 2 s)
         ft = open_ft(ft_spec, clock=clock, **ft_kw)  # SpecError (exit 2) before touching the arm
         # the RTDE watchdog: a hung, dead or disconnected client stops the arm (10 Hz on a real arm)
-        arm = URArm(robot, clock=clock, watchdog_hz=rig.watchdog_hz if rig is not None else 10.0)
+        # and the controller-side force ceiling: the program halts above it whatever this client does
+        arm = URArm(robot, clock=clock, watchdog_hz=rig.watchdog_hz if rig is not None else 10.0,
+                    controller_force_ceiling_n=args.controller_force_ceiling_n)
         stack.callback(arm.close)
         arm.connect()
         stack.enter_context(ft)
@@ -252,6 +255,7 @@ def probe_cmd(args: argparse.Namespace) -> int:
             if p.exists():
                 raise ValueError(f"log file {p} exists (pass --overwrite, another --log, or `feelit recover` a .part)")
     args.ft_stale_s = cfg.safety.ft_stale_s
+    args.controller_force_ceiling_n = controller_ceiling(cfg)
 
     # log records go above the live status line (or the confirmation prompt), never glued onto it
     line = StatusLine(sys.stdout)

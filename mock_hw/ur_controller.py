@@ -72,7 +72,8 @@ from drivers.types import RobotMode, SafetyMode
 from . import rtde_protocol as rp
 from .faults import Faults
 from .forked import ForkedChild
-from .ur_script import ControlScript, Registers, WorldLike, looks_like_control_script, register_offset
+from .ur_script import (ControlScript, Registers, WorldLike, find_force_guard, looks_like_control_script,
+                        register_offset)
 
 __all__ = ["MockURController", "URControllerCore", "RTDE_PORT", "DASHBOARD_PORT", "SCRIPT_PORT",
            "DASHBOARD_BANNER"]
@@ -182,6 +183,7 @@ class URControllerCore:
         self.regs = Registers()
         self.script: ControlScript | None = None
         self.script_uploads = 0
+        self.script_end_reason: str | None = None  #: why the last control script ended (None: none ended)
         self.ticks = 0
         self._lock = threading.RLock()
         self._stop = threading.Event()
@@ -291,6 +293,9 @@ class URControllerCore:
                 "max_tick_gap_ms": self.max_tick_gap_ns * 1e-6, "world_time_ns": int(self.world.time_ns),
                 "dashboard_commands": sorted(set(self.dashboard_log)),
                 "output_frequencies_hz": list(self.output_frequencies),
+                "guard_ceiling_n": None if s is None or s.guard is None else s.guard.ceiling_n,
+                "guard_peak_n": 0.0 if s is None else s.guard_peak_n,
+                "script_end_reason": self.script_end_reason,
                 "client_frequencies_hz": [c.frequency_hz for c in self._rtde_clients if c.output is not None],
                 "packages_sent": self.packages_sent, "packages_dropped": self.packages_dropped,
                 "packages_damaged": self.packages_damaged,
@@ -610,12 +615,15 @@ class URControllerCore:
             if self.script is not None and self.script.running:
                 self.script.stop("replaced by a new upload")
             self.regs.out_int[:] = [0] * 48
+            guard = find_force_guard(text)
             self.script = ControlScript(self.world, self.regs, offset=register_offset(text),
-                                        motion_allowed=self.motion_allowed, on_exit=self._script_exited)
-        log.info("mock UR controller: ur_rtde control script started (register offset %d)",
-                 self.script.off)
+                                        motion_allowed=self.motion_allowed, on_exit=self._script_exited,
+                                        guard=guard)
+        log.info("mock UR controller: ur_rtde control script started (register offset %d, %s)",
+                 self.script.off, f"force guard {guard.ceiling_n:.1f} N" if guard else "no force guard")
 
     def _script_exited(self, reason: str) -> None:
+        self.script_end_reason = reason
         # a program that ends leaves no force mode and no motion behind
         try:
             self.world.force_mode_stop()

@@ -40,7 +40,7 @@ import re
 from dataclasses import dataclass, field
 from typing import Any, Callable, Protocol
 
-__all__ = ["ControlScript", "Registers", "WorldLike", "REALTIME_COMMANDS", "looks_like_control_script",
+__all__ = ["ControlScript", "ForceGuard", "Registers", "find_force_guard", "WorldLike", "REALTIME_COMMANDS", "looks_like_control_script",
            "register_offset"]
 
 log = logging.getLogger(__name__)
@@ -127,6 +127,34 @@ def looks_like_control_script(text: str) -> bool:
     return "def rtde_control():" in text and "rtde_cmd()" in text and "process_cmd(cmd)" in text
 
 
+@dataclass(frozen=True)
+class ForceGuard:
+    """A controller-side force ceiling found in an uploaded script (``drivers.ur_guard``'s thread).
+
+    The mock reads the script as the controller would run it: the thread ``feelit_guard``
+    started from the main program, its ceiling ``global feelit_guard_ceiling_n = <N>`` and the
+    output int register it reports on. Each control cycle, when the magnitude of the arm's
+    TCP force (``get_tcp_force()``, the world's ``ur_tcp_wrench``) exceeds the ceiling, the
+    thread writes 2 to that register and halts the program.
+    """
+
+    ceiling_n: float
+    register: int  #: output int register index before the script's register offset
+
+
+_GUARD_CEILING = re.compile(r"^\s*global feelit_guard_ceiling_n\s*=\s*([0-9.]+)\s*$", re.MULTILINE)
+_GUARD_REGISTER = re.compile(r"thread feelit_guard\(\):\s*\n\s*write_output_integer_register\((\d+) \+ reg_offset_int, 1\)")
+
+
+def find_force_guard(text: str) -> ForceGuard | None:
+    """The force guard of an uploaded control script, or None when it has none (or never starts it)."""
+    c = _GUARD_CEILING.search(text)
+    r = _GUARD_REGISTER.search(text)
+    if c is None or r is None or re.search(r"^\s*\w+ = run feelit_guard\(\)\s*$", text, re.MULTILINE) is None:
+        return None
+    return ForceGuard(float(c.group(1)), int(r.group(1)))
+
+
 def register_offset(text: str) -> int:
     """The register offset ur_rtde injected (0, or 24 with ``use_upper_range_registers``)."""
     m = re.search(r"global reg_offset_int\s*=\s*(\d+)", text)
@@ -149,7 +177,7 @@ class ControlScript:
 
     def __init__(self, world: WorldLike, regs: Registers, *, offset: int = 0,
                  motion_allowed: Callable[[], bool], on_exit: Callable[[str], None],
-                 step_time_s: float = 0.002) -> None:
+                 step_time_s: float = 0.002, guard: ForceGuard | None = None) -> None:
         self.world = world
         self.regs = regs
         self.off = offset
@@ -169,6 +197,12 @@ class ControlScript:
         self._unsupported_logged: set[int] = set()
         #: rtde_set_watchdog: stop the script when input_int_register_0 is not updated this often
         self._watchdog_period_ns: int | None = None
+        #: the controller-side force ceiling thread, when the uploaded script starts one
+        self.guard = guard
+        #: the guard's peak observed TCP force magnitude (N), for tests
+        self.guard_peak_n = 0.0
+        if guard is not None:
+            self._out_int(guard.register, 1)  # ARMED
         # script start: reset_async_progress(), then signal_ready()
         self._write_async(-1)
         self._out_int(0, READY)
@@ -223,6 +257,17 @@ class ControlScript:
         """One control cycle (the script's ``while keep_running`` body up to ``sync()``)."""
         if not self.running:
             return
+        g = self.guard
+        if g is not None:
+            f = self.world.ur_tcp_wrench()
+            fn = float((f[0] * f[0] + f[1] * f[1] + f[2] * f[2]) ** 0.5)
+            self.guard_peak_n = max(self.guard_peak_n, fn)
+            if fn > g.ceiling_n:
+                self._out_int(g.register, 2)  # TRIPPED
+                log.warning("mock UR script: feelit guard: TCP force %.1f N over the ceiling %.1f N, halting",
+                            fn, g.ceiling_n)
+                self.stop(f"feelit guard: TCP force {fn:.1f} N over the ceiling {g.ceiling_n:.1f} N")
+                return
         wd = self._watchdog_period_ns
         if wd is not None and self.world.time_ns - self.regs.in_int_written_ns[self.off] > wd:
             log.warning("mock UR script: RTDE watchdog: no input update for %.0f ms, stopping the program",

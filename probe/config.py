@@ -212,6 +212,13 @@ class SafetyConfig:
     #: the arm's own TCP force (actual_TCP_force) may exceed the sensor's by this much before the
     #: probe aborts sensor_mismatch (the arm's estimate is good to roughly +-10 N on CB3, less on e-Series)
     max_force_mismatch_n: float = 25.0
+    #: run a force ceiling on the UR controller itself (drivers.ur_guard): the control script halts
+    #: when the magnitude of the arm's TCP force exceeds controller_force_ceiling_n, even when this
+    #: client is frozen or dead. Off only for controllers whose script cannot take it
+    controller_guard: bool = True
+    #: the controller-side ceiling (N, the arm's own TCP force). At least max_normal_force_n +
+    #: max_force_mismatch_n (it must not stop what the client allows), below the 150 N protective stop
+    controller_force_ceiling_n: float = 70.0
     #: pause Python's garbage collector during a probe (probe.realtime.quiet_gc)
     pause_gc: bool = True
     #: the arm is the mock cell on this host (its controller shares the host, and it may run faster
@@ -238,6 +245,9 @@ BOUNDS: dict[str, tuple[float, float, str]] = {
     "safety.max_travel_mm": (0.5, 30.0, "how far past the expected surface a search or force mode may go"),
     "safety.max_duration_s": (1.0, 600.0, "a probe takes seconds; ten minutes is a hung probe"),
     "safety.abort_retract_mm": (1.0, 100.0, "a short back-off along the normal, not a transit move"),
+    "safety.controller_force_ceiling_n": (10.0, 150.0, "a backstop above the client's limits (also checked: at "
+                                                       "least max_normal_force_n + max_force_mismatch_n), below "
+                                                       "the UR's 150 N default protective-stop limit"),
     "safety.max_force_mismatch_n": (5.0, 100.0, "the arm's force estimate is good to about 10 N (CB3), "
                                                 "less on e-Series; 100 N would hide a blind sensor"),
     "approach.speed_mm_s": (1.0, 250.0, "250 mm/s: the usual reduced-mode tool speed for collaborative work"),
@@ -425,6 +435,11 @@ class ProbeConfig:
         if ld.target_force_n > s.max_normal_force_n:
             raise ValueError(f"probe config: load.target_force_n {ld.target_force_n} N is above "
                              f"safety.max_normal_force_n {s.max_normal_force_n} N")
+        if s.controller_force_ceiling_n < s.max_normal_force_n + s.max_force_mismatch_n:
+            raise ValueError(f"probe config: safety.controller_force_ceiling_n {s.controller_force_ceiling_n:g} N is "
+                             f"below safety.max_normal_force_n + safety.max_force_mismatch_n "
+                             f"({s.max_normal_force_n:g} + {s.max_force_mismatch_n:g} N): the controller would halt "
+                             f"forces the client allows; raise it explicitly (it is never raised for you)")
         if c.threshold_n >= ld.target_force_n:
             raise ValueError(f"probe config: contact.threshold_n {c.threshold_n} N must be below "
                              f"load.target_force_n {ld.target_force_n} N")

@@ -52,7 +52,7 @@ from scipy.spatial.transform import Rotation
 from drivers.base import Arm, ForceModeType, ForceTorqueSensor
 from drivers.clock import Clock
 from drivers.errors import ConnectionLost, DriverError, ProtectiveStop, UnsupportedCommand
-from drivers.types import ArmState, SafetyMode, WrenchSample, WrenchStatus
+from drivers.types import ArmState, GuardState, SafetyMode, WrenchSample, WrenchStatus
 from logs.messages import ProbeEvent, rotvec_to_quat
 
 from .config import ProbeConfig, Target
@@ -93,7 +93,7 @@ class EventRecord:
 
 @dataclass(frozen=True)
 class AbortReason:
-    #: over_force, stale_ft, stale_arm, overrun, sensor_error, protective_stop, timeout, interrupted,
+    #: over_force, stale_ft, stale_arm, overrun, sensor_error, protective_stop, controller_guard, timeout, interrupted,
     #: no_contact, load_failed, workspace, early_contact, over_travel, sensor_sign, error
     kind: str
     detail: str
@@ -357,6 +357,10 @@ class _Runner:
         self.last_state = st
         if not SafetyMode(st.safety_mode).allows_motion:
             raise _Abort("protective_stop", f"arm safety mode {SafetyMode(st.safety_mode).name}")
+        if st.guard_state == GuardState.TRIPPED:
+            raise _Abort("controller_guard", f"the controller's force guard halted the program: the arm's TCP "
+                         f"force exceeded safety.controller_force_ceiling_n "
+                         f"({self.cfg.safety.controller_force_ceiling_n:g} N); the arm stays where it stopped")
         err = self.ft.error
         if err is not None and not self.sensor_blind:
             raise _Abort("sensor_error", f"force-torque sensor failed: {err}")
@@ -667,6 +671,8 @@ class _Runner:
         """Back off along the normal if that is safe; True if done."""
         if kind == "protective_stop":
             return False  # a person must clear it first; nothing moves until then
+        if kind == "controller_guard":
+            return False  # the controller ended the program: no command runs until a person restarts
         if kind == "stale_arm":
             return False  # a move that cannot be watched is not safe
         if kind == "workspace":
