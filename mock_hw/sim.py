@@ -195,6 +195,10 @@ class SimArm(Arm):
         self.move_timeout_s = move_timeout_s
         self.commands: list[tuple[int, str]] = []
         self._silent = False
+        #: the controller-side force guard (drivers.ur_guard) as the mock controller runs it: when the
+        #: magnitude of the arm's TCP force exceeds this (N), the program halts (None: no guard)
+        self.controller_force_ceiling_n: float | None = None
+        self.guard_tripped = False
 
     def silence(self) -> None:
         """Fault injection: stop publishing state samples (a stalled RTDE stream)."""
@@ -234,12 +238,20 @@ class SimArm(Arm):
             joint_positions_rad=tuple(w.joint_positions().tolist()),  # type: ignore[arg-type]
             robot_mode=RobotMode(w.robot_mode()), safety_mode=SafetyMode(w.safety_mode()),
             tcp_wrench=tuple(w.ur_tcp_wrench().tolist()),  # type: ignore[arg-type]
-            device_time_s=t_ns * 1e-9, program_running=True,
+            device_time_s=t_ns * 1e-9, program_running=not self.guard_tripped,
+            guard_state=None if self.controller_force_ceiling_n is None else (2 if self.guard_tripped else 1),
         )
         self._seq += 1
         return s
 
     def _on_tick(self, t_ns: int) -> None:
+        ceiling = self.controller_force_ceiling_n
+        if ceiling is not None and not self.guard_tripped:
+            f = self.world.ur_tcp_wrench()
+            if float(np.linalg.norm(f[:3])) > ceiling:  # the guard thread's check, every control cycle
+                self.guard_tripped = True
+                self.world.force_mode_stop()  # halt: the program's end stops the arm and force mode
+                self.world.stop_linear(10.0)
         if not self._schedule.due(t_ns):
             return
         if self._silent:
@@ -262,6 +274,8 @@ class SimArm(Arm):
         sm = SafetyMode(self.world.safety_mode())
         if not sm.allows_motion:
             raise ProtectiveStop(f"arm in {sm.name}: {self.world.protective_stop_reason}", int(sm))
+        if self.guard_tripped:
+            raise ArmNotReady("the control script is not running (halted by the controller-side force guard)")
 
     # -- motion
     def _cmd(self, name: str) -> None:

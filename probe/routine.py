@@ -358,9 +358,10 @@ class _Runner:
         if not SafetyMode(st.safety_mode).allows_motion:
             raise _Abort("protective_stop", f"arm safety mode {SafetyMode(st.safety_mode).name}")
         if st.guard_state == GuardState.TRIPPED:
-            raise _Abort("controller_guard", f"the controller's force guard halted the program: the arm's TCP "
-                         f"force exceeded safety.controller_force_ceiling_n "
-                         f"({self.cfg.safety.controller_force_ceiling_n:g} N); the arm stays where it stopped")
+            fn = float(np.linalg.norm(st.tcp_wrench[:3])) if st.tcp_wrench is not None else math.nan
+            raise _Abort("controller_guard", f"the controller's force guard halted the program (the arm's TCP "
+                         f"force read {fn:.0f} N; feelit uploads safety.controller_force_ceiling_n = "
+                         f"{self.cfg.safety.controller_force_ceiling_n:g} N); the arm stays where it stopped")
         err = self.ft.error
         if err is not None and not self.sensor_blind:
             raise _Abort("sensor_error", f"force-torque sensor failed: {err}")

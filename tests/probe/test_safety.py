@@ -380,3 +380,24 @@ def test_leaving_the_workspace_box_during_a_motion_stops_the_arm_without_retract
         y = rig.world.tcp_pose()[1]
         # stopped within the tolerance plus the stop distance (0.2 m/s at 3 m/s^2: 6.7 mm) and a period
         assert 0.055 <= y < 0.055 + 0.0067 + 0.2 * 2 * PERIOD_NS * 1e-9 + 1e-3
+
+
+def test_the_controller_guard_halting_the_program_is_an_abort_with_no_back_off():
+    """The controller's force ceiling (drivers.ur_guard, as SimArm runs it) trips before the client's
+    40 N limit: here the controller was given a 30 N ceiling (the client's config does not set the
+    device's), and a 2 mm step in the drag path adds 40 N to the 10 N preload. The client must stop,
+    record ``controller_guard`` and not try to move the halted arm."""
+    step = Patch(0.41, 0.6, -0.2, 0.2, 0.5, 0.4, name="step", height_m=0.002)
+    rig = rig_for(0.5, 0.4, 0.05, seed=2, patches=(Patch(0.2, 0.41, -0.2, 0.2, 0.5, 0.4), step))
+    rig.arm.controller_force_ceiling_n = 30.0
+    with rig:
+        res = run_probe(rig.arm, rig.ft, CFG, TARGET, clock=rig.clock)
+        assert rig.arm.guard_tripped
+        assert res.abort is not None and res.abort.kind == "controller_guard" and res.abort.phase == "slide"
+        assert "controller_force_ceiling_n" in res.abort.detail
+        assert not res.abort.retracted
+        assert not rig.world.in_force_mode
+        rig.clock.advance_ticks(20)  # the halted program's stop (10 m/s^2 from 5 mm/s) takes < 1 ms
+        assert rig.world.is_steady()
+        phases = [(e.phase, e.event) for e in res.events]
+        assert ("slide", "abort") in phases and ("retract", "enter") not in phases
