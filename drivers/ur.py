@@ -87,6 +87,19 @@ _STATE_VARIABLES = ["timestamp", "actual_TCP_pose", "actual_TCP_speed", "actual_
 _RUNTIME_PLAYING = 2
 
 
+def _not_commandable(s: ArmState, what: str) -> DriverError | None:
+    """Why the arm in state ``s`` cannot execute ``what`` (a protective stop, a robot mode other
+    than RUNNING, the control script not running; the guard's halt named), or None."""
+    if not s.safety_mode.allows_motion:
+        return ProtectiveStop(f"{what} aborted: UR safety mode {s.safety_mode.name}", safety_mode=int(s.safety_mode))
+    if s.robot_mode != RobotMode.RUNNING:
+        return ArmNotReady(f"{what} failed: UR robot mode {s.robot_mode.name}")
+    if not s.program_running:
+        why = (" (halted by the controller-side force guard)" if s.guard_state == GuardState.TRIPPED else "")
+        return ArmNotReady(f"{what} failed: ur_rtde's control script is not running{why}")
+    return None
+
+
 def parse_ur_spec(spec: str) -> str:
     """Host of a ``ur:<host>`` device spec (e.g. ``ur:192.168.1.10``, ``ur:127.0.0.3``)."""
     if not spec.startswith("ur:"):
@@ -646,13 +659,9 @@ class URArm(Arm):
             s = self._poll().wait(self.state().seq, 0.1)  # a fresh sample after the failure
         except DriverError as e:
             return e
-        if not s.safety_mode.allows_motion:
-            return ProtectiveStop(f"{what} aborted: UR safety mode {s.safety_mode.name}",
-                                  safety_mode=int(s.safety_mode))
-        if s.robot_mode != RobotMode.RUNNING:
-            return ArmNotReady(f"{what} failed: UR robot mode {s.robot_mode.name}")
-        if not s.program_running:
-            return ArmNotReady(f"{what} failed: ur_rtde's control script is not running")
+        err = _not_commandable(s, what)
+        if err is not None:
+            return err
         if self._c is not None and not self._c.isConnected():
             return ConnectionLost(f"{what} failed: RTDE control connection lost")
         return DriverError(f"{what} failed: the UR controller did not execute it")
@@ -828,13 +837,9 @@ class URArm(Arm):
             if not started and time.monotonic() > start_deadline:
                 raise DriverError("the UR control script did not start the move")
             s = self.state()
-            if not s.safety_mode.allows_motion:
-                raise ProtectiveStop(f"move aborted: UR safety mode {s.safety_mode.name}",
-                                     safety_mode=int(s.safety_mode))
-            if s.robot_mode != RobotMode.RUNNING:
-                raise ArmNotReady(f"move aborted: UR robot mode {s.robot_mode.name}")
-            if not s.program_running:
-                raise ArmNotReady("move aborted: ur_rtde's control script stopped")
+            err = _not_commandable(s, "move")
+            if err is not None:
+                raise err
             if self.clock.monotonic_ns() > deadline:
                 raise DeviceTimeout(f"move not finished within {timeout_s} s")
             self.heartbeat()  # this loop watches the move

@@ -322,3 +322,35 @@ def touch_sequence(psis: Any, ses: Any = None) -> list[tuple[np.ndarray, np.ndar
     if es.shape[:1] != ps.shape[:1]:
         raise ValueError(f"ses has {es.shape[:1]} entries along the touches' axis, psis {ps.shape[:1]}")
     return list(zip(ps, es))
+
+
+class BatchedBelief:
+    """What the batched beliefs (``PopulationBelief``, ``RegionBelief``) share: a class table,
+    a batch shape, and the prior's ``kappa0`` / ``strength`` overrides (None: the table's).
+    Subclasses define ``table``, ``kappa0``, ``strength`` and :attr:`batch_shape`."""
+
+    __slots__ = ()
+    table: Any
+    kappa0: float | None
+    strength: float | None
+
+    @property
+    def batch_shape(self) -> tuple[int, ...]:
+        raise NotImplementedError
+
+    @property
+    def k(self) -> int:
+        """Number of classes."""
+        return int(self.table.k)
+
+    def __len__(self) -> int:
+        if not self.batch_shape:
+            raise TypeError(f"len() of an unbatched {type(self).__name__}")
+        return self.batch_shape[0]
+
+    def _repr(self, extra: str) -> str:
+        k0 = "table" if self.kappa0 is None else f"{self.kappa0:g}"
+        st = "table" if self.strength is None else f"{self.strength:g}"
+        return (f"{type(self).__name__}(table={self.table.name!r}, batch_shape={self.batch_shape}, "
+                f"kappa0={k0}, strength={st}, {extra})")
+

@@ -107,7 +107,7 @@ def _check_touched(outs: list[np.ndarray], le: np.ndarray, x: np.ndarray) -> Non
                          "(the touch is too many standard deviations from every class); use the region model")
 
 
-class PopulationBelief:
+class PopulationBelief(_nig.BatchedBelief):
     """Batched model-A belief ``Dir(w|alpha) prod_i NIG_i``. Immutable.
 
     Attributes (read-only arrays, shape ``(..., k)``): ``alpha``, ``tau``, ``kappa``,
@@ -251,20 +251,8 @@ class PopulationBelief:
     def batch_shape(self) -> tuple[int, ...]:
         return self._shape
 
-    @property
-    def k(self) -> int:
-        return self.table.k
-
-    def __len__(self) -> int:
-        if not self.batch_shape:
-            raise TypeError("len() of an unbatched PopulationBelief")
-        return self.batch_shape[0]
-
     def __repr__(self) -> str:
-        k0 = "table" if self.kappa0 is None else f"{self.kappa0:g}"
-        st = "table" if self.strength is None else f"{self.strength:g}"
-        return (f"PopulationBelief(table={self.table.name!r}, batch_shape={self.batch_shape}, "
-                f"kappa0={k0}, strength={st}, projection={self.dirichlet_projection!r})")
+        return self._repr(f"projection={self.dirichlet_projection!r}")
 
     def _same_prior(self, other: Any) -> bool:
         return (isinstance(other, PopulationBelief) and other.table == self.table and other.kappa0 == self.kappa0

@@ -69,7 +69,7 @@ from .table import MaterialTable, NIGPrior
 __all__ = ["RegionBelief"]
 
 
-class RegionBelief:
+class RegionBelief(_nig.BatchedBelief):
     """Batched model-B belief. Immutable: :meth:`touch` and :meth:`add_vision` return new objects.
 
     Construct with :meth:`from_vision`, :meth:`from_counts` or :meth:`from_state`.
@@ -290,22 +290,8 @@ class RegionBelief:
     def batch_shape(self) -> tuple[int, ...]:
         return self._n.shape
 
-    @property
-    def k(self) -> int:
-        return self.table.k
-
-    def __len__(self) -> int:
-        if not self.batch_shape:
-            raise TypeError("len() of an unbatched RegionBelief")
-        return self.batch_shape[0]
-
     def __repr__(self) -> str:
-        k0 = "table" if self.kappa0 is None else f"{self.kappa0:g}"
-        st = "table" if self.strength is None else f"{self.strength:g}"
-        return (
-            f"RegionBelief(table={self.table.name!r}, batch_shape={self.batch_shape}, "
-            f"kappa0={k0}, strength={st}, vision={'dirichlet' if self.vision is None else 'calibrated'})"
-        )
+        return self._repr(f"vision={'dirichlet' if self.vision is None else 'calibrated'}")
 
     def _same_prior(self, other: "RegionBelief") -> bool:
         return (

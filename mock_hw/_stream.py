@@ -23,8 +23,11 @@ __all__ = ["StreamingSensorMock"]
 
 #: the stream thread re-checks its state at least this often (s) while it waits
 _POLL_S = 0.05
-#: a stream more than this many periods behind (the machine stalled) skips ahead instead of bursting
-_MAX_LAG_PERIODS = 50
+#: a stream that fell behind its clock (this process was starved of CPU) sends the samples it owes
+#: at once, as a real device that kept its rate would have, if it is at most this far behind (s of
+#: the mock's clock); further behind, it skips ahead. A late sample carries the world's value at the
+#: time it is sent (a hold over the stall): the count and the rate stay the device's
+_MAX_LAG_S = 1.0
 
 
 class StreamingSensorMock:
@@ -37,7 +40,7 @@ class StreamingSensorMock:
     calls ``self._wake.set()`` so the stream thread starts at once instead of within 50 ms.
 
     ``samples_sent`` counts the stream samples written; ``late_skipped`` counts the stream
-    periods skipped because the mock fell more than 50 periods behind its clock;
+    periods skipped because the mock fell more than ``_MAX_LAG_S`` (1 s) behind its clock;
     ``on_sample(t_ns, wrench)`` (optional) is called right after each sample is written,
     with the mock clock's time in ns (the benchmark uses it for latency).
     """
@@ -127,7 +130,7 @@ class StreamingSensorMock:
                 if now < next_ns:
                     clock.sleep(min((next_ns - now) * 1e-9, _POLL_S))
                     continue
-                if now - next_ns > _MAX_LAG_PERIODS * period_ns:  # stalled (machine overloaded): do not burst
+                if now - next_ns > _MAX_LAG_S * 1e9:  # stalled for long (machine overloaded): do not burst
                     skipped = (now - next_ns) // period_ns
                     self.late_skipped += int(skipped)
                     next_ns += skipped * period_ns

@@ -48,7 +48,7 @@ from ._stream import StreamingSensorMock
 from .faults import Faults
 from .pty import PtyPort
 
-__all__ = ["RFTDevice", "VirtualCanTransport", "SlcanPtyTransport", "MockRFT", "RxFrame", "virtual_rft",
+__all__ = ["RFTDevice", "VirtualCanTransport", "SlcanPtyTransport", "MockRFT", "RxFrame", "virtual_rft", "pipe_rft",
            "slcan_rft", "RFT_RX_ID", "RFT_TX_IDS", "RFT_FORCE_DIVIDER", "RFT_TORQUE_DIVIDER"]
 
 log = logging.getLogger(__name__)
@@ -191,11 +191,12 @@ class RFTDevice:
 
 
 class VirtualCanTransport:
-    """python-can ``virtual`` bus (in-process)."""
+    """python-can ``virtual`` bus (in-process), or any python-can bus handed in as ``bus``."""
 
-    def __init__(self, channel: str) -> None:
+    def __init__(self, channel: str, bus: can.BusABC | None = None) -> None:
         self.channel = channel
-        self.bus = can.Bus(interface="virtual", channel=channel, receive_own_messages=False)
+        self.bus = bus if bus is not None else can.Bus(interface="virtual", channel=channel,
+                                                       receive_own_messages=False)
         self.closed = False
 
     def send(self, frames: Sequence[Frame], faults: Faults) -> None:
@@ -503,6 +504,16 @@ def virtual_rft(channel: str, source: Callable[[], Sequence[float]], clock: Cloc
                 faults: Faults | None = None, **kw: object) -> MockRFT:
     """A mock RFT on python-can's ``virtual`` bus ``channel`` (not started)."""
     return MockRFT(VirtualCanTransport(channel), source, clock, faults, **kw)  # type: ignore[arg-type]
+
+
+def pipe_rft(path: str, source: Callable[[], Sequence[float]], clock: Clock | None = None,
+             faults: Faults | None = None, **kw: object) -> MockRFT:
+    """A mock RFT listening on a :class:`mock_hw.canpipe.PipeBus` socket at ``path`` (not started);
+    the client opens ``can:feelit_pipe:<path>`` (another process may)."""
+    from .canpipe import PipeBus
+
+    return MockRFT(VirtualCanTransport(path, PipeBus(path, listen=True)), source, clock, faults,  # type: ignore
+                   **kw)
 
 
 def slcan_rft(source: Callable[[], Sequence[float]], clock: Clock | None = None, faults: Faults | None = None,

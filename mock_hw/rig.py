@@ -9,12 +9,19 @@ pseudo-terminal). Both mocks read and drive one :class:`~mock_hw.world.ContactWo
 Why a child process: ur_rtde's Python constructors hold the GIL while they
 connect and handshake, so a controller served by threads of the client's own
 process would deadlock them (see :class:`mock_hw.ur_controller.MockURController`).
-The F/T mock must read the same world. Two ways (``RigConfig.ft_link``):
+The F/T mock must read the same world. Three ways (``RigConfig.ft_link``):
 
-* ``"virtual"`` (default): the child publishes what the sensor measures
+* ``"pipe"`` (default): the mock RFT runs in the child, like the controller, and talks to
+  the client over :class:`mock_hw.canpipe.PipeBus` (``can:feelit_pipe:PATH``, a UNIX socket
+  with a CAN adapter's buffering). The device keeps its rate however busy the client is:
+  when the client's reader is late, the frames wait in the socket and arrive as a burst,
+  which the driver stamps back at the nominal period, as with a real adapter.
+* ``"virtual"``: the child publishes what the sensor measures
   (``world.ft_wrench()``, at the sensor rate) into a small shared-memory slot;
   the mock RFT runs in the parent on python-can's in-process ``virtual`` bus
-  and streams that. Cheap: no byte-wise serial parsing.
+  and streams that. Cheap, but the mock device then shares the client's interpreter lock:
+  a busy client (a plan, a map update) starves it, and the log shows sensor gaps that a
+  real sensor would not have.
 * ``"slcan"``: the mock RFT runs in the child behind a mock SLCAN USB-CAN
   adapter on a pseudo-terminal, so the CAN link crosses the process boundary
   the way a USB adapter does (python-can's ``slcan`` reads one byte per call:
@@ -28,6 +35,8 @@ from __future__ import annotations
 
 import logging
 import multiprocessing as mp
+import os
+import shutil
 import threading
 from dataclasses import dataclass
 from typing import Any
@@ -52,8 +61,9 @@ class RigConfig:
     speed: float = 1.0
     #: the RFT's output rate (Hz); every sample is two CAN frames
     ft_rate_hz: int = 1000
-    #: "virtual" (python-can virtual bus in this process) or "slcan" (mock adapter on a pty)
-    ft_link: str = "virtual"
+    #: "pipe" (mock RFT in the child, a UNIX-socket CAN link), "virtual" (python-can virtual bus in
+    #: this process) or "slcan" (mock adapter on a pty, mock RFT in the child)
+    ft_link: str = "pipe"
     remote_control: bool = True
 
 
@@ -88,7 +98,7 @@ def _publish_wrench(world: ContactWorld, slot: _SharedWrench, clock: ScaledClock
 
 
 def _child(conn: Any, cfg: RigConfig, clock: ScaledClock, slot: _SharedWrench) -> None:
-    from .rft import slcan_rft
+    from .rft import pipe_rft, slcan_rft
     from .ur_controller import URControllerCore
 
     import gc
@@ -103,13 +113,20 @@ def _child(conn: Any, cfg: RigConfig, clock: ScaledClock, slot: _SharedWrench) -
         rft = None
         if cfg.ft_link == "slcan":
             rft = slcan_rft(world.ft_wrench, clock=clock, rate_hz=cfg.ft_rate_hz).start()
+        elif cfg.ft_link == "pipe":
+            import tempfile
+
+            sock_dir = tempfile.mkdtemp(prefix="feelit-rig-")
+            rft = pipe_rft(os.path.join(sock_dir, "rft.sock"), world.ft_wrench, clock=clock,
+                           rate_hz=cfg.ft_rate_hz).start()
         else:
             threading.Thread(target=_publish_wrench, args=(world, slot, clock, float(cfg.ft_rate_hz), stop),
                              name="rig-wrench", daemon=True).start()
     except BaseException as e:
         conn.send(("error", f"{type(e).__name__}: {e}"))
         return
-    conn.send(("ok", rft.transport.path if rft is not None else ""))
+    link = "" if rft is None else (rft.transport.channel if cfg.ft_link == "pipe" else rft.transport.path)
+    conn.send(("ok", link))
     try:
         while True:
             try:
@@ -135,6 +152,8 @@ def _child(conn: Any, cfg: RigConfig, clock: ScaledClock, slot: _SharedWrench) -
         stop.set()
         if rft is not None:
             rft.stop()
+            if cfg.ft_link == "pipe":
+                shutil.rmtree(os.path.dirname(rft.transport.channel), ignore_errors=True)
         ctl.close()
         try:
             conn.send(("closed", None))
@@ -148,7 +167,8 @@ class MockRig:
 
     :meth:`call` reaches the child's objects for fault injection and ground truth,
     e.g. ``rig.call("world", "tcp_pose")``, ``rig.call("controller", "protective_stop")``,
-    ``rig.ft_mock.silence(0.1)`` (the mock RFT of the virtual link lives in this process).
+    ``rig.ft_mock.silence(0.1)`` (the mock RFT of the virtual link lives in this process;
+    on the pipe and slcan links it is ``rig.call("ft", "silence", 0.1)``).
     """
 
     def __init__(self, config: RigConfig | None = None) -> None:
@@ -156,8 +176,8 @@ class MockRig:
         if not self.config.host.startswith("127."):
             raise ValueError(f"the mock rig serves loopback addresses only (127.x.y.z), got {self.config.host!r}")
         self.clock = ScaledClock(self.config.speed)
-        if self.config.ft_link not in ("virtual", "slcan"):
-            raise ValueError(f"ft_link must be 'virtual' or 'slcan', got {self.config.ft_link!r}")
+        if self.config.ft_link not in ("pipe", "virtual", "slcan"):
+            raise ValueError(f"ft_link must be 'pipe', 'virtual' or 'slcan', got {self.config.ft_link!r}")
         self.ft_port = ""
         self._slot = _SharedWrench()
         self._rft: Any = None  # the parent-side mock RFT (virtual link)
@@ -181,6 +201,8 @@ class MockRig:
         """The ``open_ft`` address of the mock RFT."""
         if self.config.ft_link == "slcan":
             return f"can:slcan:{self.ft_port}@1000000"
+        if self.config.ft_link == "pipe":
+            return f"can:feelit_pipe:{self.ft_port}"
         return f"can:virtual:{self._channel}"
 
     @property
@@ -208,7 +230,7 @@ class MockRig:
         return self
 
     def call(self, target: str, name: str, *args: Any, **kw: Any) -> Any:
-        """Call ``name`` on the child's ``world``, ``controller`` or ``ft`` (mock RFT, slcan link)."""
+        """Call ``name`` on the child's ``world``, ``controller`` or ``ft`` (mock RFT, pipe and slcan links)."""
         return self._child.request(target, name, args, kw)
 
     def close(self) -> None:
