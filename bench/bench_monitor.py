@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import gc
+import json
 import multiprocessing as mp
 import statistics
 import subprocess
@@ -47,6 +48,13 @@ def _session(log: Path, pause_gc: bool, host: str) -> tuple[int, dict[str, str] 
         with open_log(log) as reader:
             meta = reader.metadata().get("feelit.probe.0")
     return r.returncode, meta, (r.stderr.strip().splitlines() or [""])[-1]
+
+
+def _thread_group(name: str) -> str:
+    """Thread names without their per-run parts (the UR host, a port, a counter)."""
+    import re
+
+    return re.sub(r"-(\d+\.){3}\d+|-\d+$|\(.*\)", "", name)
 
 
 def _free_loopback() -> str:
@@ -90,6 +98,7 @@ def main() -> int:
         with tempfile.TemporaryDirectory() as tmp:
             for pause in ((True,) if args.quick else (True, False)):
                 codes, p50, p99, gmax, aborts = [], [], [], [], []
+                threads: dict[str, list[float]] = {}
                 t0 = time.monotonic()
                 for i in range(n):
                     rc, meta, last = _session(Path(tmp) / f"s{i}.mcap", pause, host)
@@ -101,6 +110,8 @@ def main() -> int:
                             p50.append(float(meta["loop_p50_gap_ms"]))
                             p99.append(float(meta["loop_p99_gap_ms"]))
                         gmax.append(float(meta.get("loop_max_gap_ms", "nan")))
+                        for name, pct in json.loads(meta.get("loop_thread_cpu_pct", "{}")).items():
+                            threads.setdefault(_thread_group(name), []).append(float(pct))
                     elif rc != 0:
                         aborts.append(f"exit {rc}: {last[:80]}")
                 ok = sum(c == 0 for c in codes)
@@ -109,6 +120,11 @@ def main() -> int:
                       f"{statistics.median(p50) if p50 else float('nan'):.1f} ms, worst p99 "
                       f"{max(p99) if p99 else float('nan'):.1f} ms, worst max {max(gmax) if gmax else float('nan'):.1f} ms"
                       + (f"; aborts: {', '.join(sorted(set(aborts)))}" if aborts else ""))
+                if threads:
+                    top = sorted(((statistics.median(v), k) for k, v in threads.items()), reverse=True)[:8]
+                    print("  client threads during a probe (median % of one core): "
+                          + ", ".join(f"{k} {m:.1f}" for m, k in top)
+                          + f"; all threads {sum(m for m, _ in top):.1f}")
     finally:
         stop.set()
         if busy is not None:

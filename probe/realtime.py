@@ -19,11 +19,13 @@ from __future__ import annotations
 import contextlib
 import gc
 import logging
+import os
 import sys
+import threading
 import time
 from typing import Iterator
 
-__all__ = ["quiet_gc", "SWITCH_INTERVAL_S"]
+__all__ = ["quiet_gc", "SWITCH_INTERVAL_S", "thread_cpu_s", "cpu_share"]
 
 #: the interpreter's thread switch interval during a probe (CPython's default is 5 ms)
 SWITCH_INTERVAL_S = 0.0005
@@ -53,3 +55,41 @@ def quiet_gc(enabled: bool = True) -> Iterator[None]:
         gc.unfreeze()
         if was_enabled:
             gc.enable()
+
+
+_TICK_S = 1.0 / os.sysconf("SC_CLK_TCK") if hasattr(os, "sysconf") else 0.01
+
+
+def thread_cpu_s() -> dict[str, float]:
+    """CPU time (user + system, s) of every thread of this process, by name: Python threads by
+    their ``threading`` name, native ones (ur_rtde's C++ threads, open3d's) as ``native:<comm>``
+    summed. From ``/proc/self/task/*/stat`` (Linux; elsewhere an empty dict); resolution one
+    clock tick (10 ms)."""
+    names = {t.native_id: t.name for t in threading.enumerate() if t.native_id is not None}
+    out: dict[str, float] = {}
+    try:
+        tids = os.listdir("/proc/self/task")
+    except OSError:
+        return out
+    for tid in tids:
+        try:
+            with open(f"/proc/self/task/{tid}/stat", "rb") as f:
+                line = f.read().decode("ascii", errors="replace")
+        except OSError:
+            continue  # the thread ended meanwhile
+        comm = line[line.index("(") + 1:line.rindex(")")]
+        fields = line[line.rindex(")") + 2:].split()
+        cpu = (int(fields[11]) + int(fields[12])) * _TICK_S  # utime, stime (stat fields 14 and 15)
+        name = names.get(int(tid), f"native:{comm}")
+        out[name] = out.get(name, 0.0) + cpu
+    return out
+
+
+def cpu_share(before: dict[str, float], after: dict[str, float], wall_s: float) -> dict[str, float]:
+    """Each thread's share of one core (%) between two :func:`thread_cpu_s` snapshots ``wall_s``
+    apart, largest first; threads that used nothing are left out."""
+    if wall_s <= 0:
+        return {}
+    d = {k: (v - before.get(k, 0.0)) / wall_s * 100.0 for k, v in after.items()}
+    return dict(sorted(((k, round(v, 1)) for k, v in d.items() if v > 0), key=lambda kv: -kv[1]))
+

@@ -43,6 +43,7 @@ import dataclasses
 import logging
 import math
 import signal
+import time
 from dataclasses import dataclass, field
 from typing import Any, Callable, Mapping, Protocol, Sequence
 
@@ -153,6 +154,8 @@ class LoopStats:
     max_gap_ms: float  #: longest time between two consecutive ticks
     p50_gap_ms: float = math.nan  #: median time between two ticks (0.1 ms resolution)
     p99_gap_ms: float = math.nan  #: 99th percentile (0.1 ms resolution)
+    #: each thread's share of one core (%) over the probe (``probe.realtime.cpu_share``), largest first
+    thread_cpu_pct: dict[str, float] = field(default_factory=dict)
 
     def summary(self) -> str:
         return (f"{self.ticks} ticks, {self.late_ticks} late (> 2 periods), gap p50 {self.p50_gap_ms:.1f} ms, "
@@ -752,6 +755,7 @@ def run_probe(arm: Arm, ft: ForceTorqueSensor, config: ProbeConfig, target: Targ
         r.ft_sub = stack.enter_context(ft.subscribe(maxsize=1_000_000))  # type: ignore[attr-defined]
         r.arm_sub = stack.enter_context(arm.subscribe(maxsize=1_000_000))  # type: ignore[attr-defined]
         r.t_start = clk.monotonic_ns()
+        cpu0, wall0 = realtime.thread_cpu_s(), time.monotonic()
         r.deadline = r.t_start + int(config.safety.max_duration_s * 1e9)
         r.last_state = arm.state()
         try:
@@ -816,7 +820,8 @@ def run_probe(arm: Arm, ft: ForceTorqueSensor, config: ProbeConfig, target: Targ
                 data = _arrays(r, (r.t_start, t_end), tares, drag)
                 friction = extract_friction(data, config, tgt, force=opts.force)
             loop = LoopStats(r.ticks, r.late_ticks, r.max_gap_ns * 1e-6, _gap_quantile(r.gap_hist, 0.5),
-                             _gap_quantile(r.gap_hist, 0.99))
+                             _gap_quantile(r.gap_hist, 0.99),
+                             realtime.cpu_share(cpu0, realtime.thread_cpu_s(), time.monotonic() - wall0))
             # a missed deadline now and then is normal on a desktop OS; many of them mean an overloaded host
             (_logger.warning if r.late_ticks > 0.01 * max(r.ticks, 1) else _logger.debug)(
                 "probe %d control loop: %s", probe_id, loop.summary())
@@ -852,7 +857,7 @@ def _arrays(r: _Runner, window: tuple[int, int], tares: tuple[tuple[int, int], .
 def _log_result(slog: ProbeLog, res: ProbeResult, opts: RunOptions, now_ns: int) -> None:
     """The probe record (:mod:`probe.record`): metadata, the friction trace, the result message."""
     loop = None if res.loop is None else (res.loop.ticks, res.loop.late_ticks, res.loop.max_gap_ms,
-                                          res.loop.p50_gap_ms, res.loop.p99_gap_ms)
+                                          res.loop.p50_gap_ms, res.loop.p99_gap_ms, res.loop.thread_cpu_pct)
     aborted = "" if res.abort is None else f"{res.abort.kind}: {res.abort.detail}"
     slog.add_metadata(f"{METADATA_PREFIX}{res.probe_id}",
                       probe_metadata(res.probe_id, res.config, res.target, force=opts.force, aborted=aborted,

@@ -21,3 +21,38 @@ def test_quiet_gc_pauses_the_collector_and_restores_everything():
 def test_quiet_gc_disabled_changes_nothing():
     with quiet_gc(enabled=False):
         assert gc.isenabled() and gc.get_freeze_count() == 0
+
+
+def test_thread_cpu_names_the_thread_that_burnt_it():
+    """A named thread that spins for 0.3 s of its own CPU time shows up under its name with at least
+    0.25 s (the kernel counts in 10 ms ticks; the spin is measured in the thread's own CPU time, so a
+    loaded host that deschedules it changes nothing), and its share is the largest but the spin's."""
+    import threading
+    import time
+
+    from probe.realtime import cpu_share, thread_cpu_s
+
+    spun, release = threading.Event(), threading.Event()
+
+    def spin():
+        t0 = time.thread_time()
+        while time.thread_time() - t0 < 0.3:
+            pass
+        spun.set()
+        release.wait(10)
+
+    before, w0 = thread_cpu_s(), time.monotonic()
+    t = threading.Thread(target=spin, name="test-spinner")
+    t.start()
+    try:
+        assert spun.wait(30)
+        after = thread_cpu_s()
+        wall = time.monotonic() - w0
+    finally:
+        release.set()
+        t.join()
+    assert after["test-spinner"] >= 0.25
+    share = cpu_share(before, after, wall)
+    assert next(iter(share)) == "test-spinner"  # largest first
+    assert share["test-spinner"] == round(after["test-spinner"] / wall * 100, 1)
+    assert "test-spinner" not in thread_cpu_s()  # gone with the thread
