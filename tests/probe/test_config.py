@@ -63,20 +63,20 @@ def test_targets_outside_the_workspace_are_refused():
     assert cfg.validate(Target((0.4, 0.1, 0.0))).point_m == (0.4, 0.1, 0.0)
 
 
-def test_bad_files_and_keys(tmp_path):
+@pytest.mark.parametrize("text, match", [
+    ("[load]\ntarget_force = 10\n", "unknown key 'target_force' in \\[load\\]"),
+    ("[loud]\n", "unknown section \\[loud\\]"),
+    ("[load\n", "not valid TOML"),
+    ('[load]\ntarget_force_n = "ten"\n', "must be a number"),
+])
+def test_bad_config_files(tmp_path, text, match):
     p = tmp_path / "c.toml"
-    p.write_text("[load]\ntarget_force = 10\n")
-    with pytest.raises(ValueError, match="unknown key 'target_force' in \\[load\\]"):
+    p.write_text(text)
+    with pytest.raises(ValueError, match=match):
         load_config(p)
-    p.write_text("[loud]\n")
-    with pytest.raises(ValueError, match="unknown section \\[loud\\]"):
-        load_config(p)
-    p.write_text("[load\n")
-    with pytest.raises(ValueError, match="not valid TOML"):
-        load_config(p)
-    p.write_text('[load]\ntarget_force_n = "ten"\n')
-    with pytest.raises(ValueError, match="must be a number"):
-        load_config(p)
+
+
+def test_the_default_config_file():
     assert default_config_path().name == "probe_default.toml"
 
 

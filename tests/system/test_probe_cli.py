@@ -176,20 +176,16 @@ def test_ctrl_c_stops_the_arm_and_closes_the_log(tmp_path, ur_host):
     assert any(e.event == "abort" and "interrupted" in e.detail for e in events)
 
 
-def test_targets_file_malformed(tmp_path, capsys, ur_host):
-    bad = tmp_path / "t.toml"
-    bad.write_text("[[target]]\nname = 'a'\npoint = [0.4, 0, 0]\n")
-    rc = main(["probe", "--robot", ur_host, f"--workspace={WORKSPACE}", "--ft", "can:virtual:x", "--targets", str(bad), "--yes"])
-    assert rc == 2
-    assert "unknown key(s) ['point']" in capsys.readouterr().err
-
-
-def test_target_outside_workspace(tmp_path, capsys, ur_host):
+@pytest.mark.parametrize("text, message", [
+    ("[[target]]\nname = 'a'\npoint = [0.4, 0, 0]\n", "unknown key(s) ['point']"),
+    ("[[target]]\nname = 'far'\npoint_m = [1.5, 0, 0]\n", "outside the workspace"),
+])
+def test_bad_targets_file_is_refused_before_anything_connects(tmp_path, capsys, ur_host, text, message):
     t = tmp_path / "t.toml"
-    t.write_text("[[target]]\nname = 'far'\npoint_m = [1.5, 0, 0]\n")
+    t.write_text(text)
     rc = main(["probe", "--robot", ur_host, f"--workspace={WORKSPACE}", "--ft", "can:virtual:x", "--targets", str(t), "--yes"])
     assert rc == 2
-    assert "outside the workspace" in capsys.readouterr().err
+    assert message in capsys.readouterr().err
 
 
 @pytest.mark.parametrize("source", ["frames", "map"])
