@@ -348,6 +348,25 @@ class BatchedBelief:
             raise TypeError(f"len() of an unbatched {type(self).__name__}")
         return self.batch_shape[0]
 
+    def _mix(self) -> tuple[np.ndarray, ...]:
+        """The predictive mixture: weights and the per-class NIG parameters (``mix_cdf``'s arguments)."""
+        raise NotImplementedError
+
+    def logpdf(self, x: Any) -> np.ndarray:
+        raise NotImplementedError
+
+    def pdf(self, x: Any) -> np.ndarray:
+        """Predictive density of the next measurement at ``x`` (broadcast against the batch)."""
+        return np.exp(self.logpdf(x))
+
+    def prob_below(self, x: Any) -> np.ndarray:
+        """``P(psi < x)`` for the next measurement (e.g. ``P(mu < 0.25)``)."""
+        return mix_cdf(x, *self._mix())
+
+    def quantile(self, q: Any) -> np.ndarray:
+        """Predictive quantile at level ``q`` in (0, 1)."""
+        return mix_quantile(q, *self._mix())
+
     def _repr(self, extra: str) -> str:
         k0 = "table" if self.kappa0 is None else f"{self.kappa0:g}"
         st = "table" if self.strength is None else f"{self.strength:g}"

@@ -359,18 +359,6 @@ class PopulationBelief(_nig.BatchedBelief):
         w = self.class_probs()
         return _nig.mix_logpdf(x, np.log(w), *self.nig_params())
 
-    def pdf(self, x: Any) -> np.ndarray:
-        """Predictive density of the next measurement at ``x`` (broadcast against the batch)."""
-        return np.exp(self.logpdf(x))
-
-    def prob_below(self, x: Any) -> np.ndarray:
-        """``P(psi < x)`` for the next measurement."""
-        return _nig.mix_cdf(x, *self._mix())
-
-    def quantile(self, q: Any) -> np.ndarray:
-        """Predictive quantile at level ``q`` in (0, 1)."""
-        return _nig.mix_quantile(q, *self._mix())
-
     def is_outlier(self, log_density_floor: float | None = None) -> np.ndarray:
         """Flag batch entries whose last measurement was unlikely under every class (see RegionBelief)."""
         from .region import _outlier_floor

@@ -618,18 +618,6 @@ class RegionBelief(_nig.BatchedBelief):
               else self.log_class_probs())
         return _nig.mix_logpdf(x, lw, tau, kappa, beta, gamma)
 
-    def pdf(self, x: Any) -> np.ndarray:
-        """Predictive density of a new touch at ``x``."""
-        return np.exp(self.logpdf(x))
-
-    def prob_below(self, x: Any) -> np.ndarray:
-        """``P(psi < x)`` for a new touch (e.g. ``P(mu < 0.25)``)."""
-        return _nig.mix_cdf(x, *self._mix())
-
-    def quantile(self, q: Any) -> np.ndarray:
-        """Predictive quantile at level ``q`` in (0, 1)."""
-        return _nig.mix_quantile(q, *self._mix())
-
     def map_class(self) -> np.ndarray:
         """Index of the most probable class, ``(...)``."""
         return np.argmax(self.log_class_probs(), axis=-1)
