@@ -86,6 +86,8 @@ def main() -> int:
     ap.add_argument("--sessions", type=int, default=20)
     ap.add_argument("--no-load", action="store_true", help="no busy loop beside the sessions")
     ap.add_argument("--host", help="loopback address for the mock UR controller [a free one]")
+    ap.add_argument("--gc", choices=["both", "paused", "running"], default="both",
+                    help="which collector setting(s) to run [both]")
     args = ap.parse_args()
     n = 1 if args.quick else args.sessions
     print(f"one full gc.collect() in a probe client after start-up: {_gc_cost_ms():.1f} ms")
@@ -96,7 +98,8 @@ def main() -> int:
     host = args.host or _free_loopback()
     try:
         with tempfile.TemporaryDirectory() as tmp:
-            for pause in ((True,) if args.quick else (True, False)):
+            settings = {"both": (True, False), "paused": (True,), "running": (False,)}[args.gc]
+            for pause in ((True,) if args.quick else settings):
                 codes, p50, p99, gmax, aborts = [], [], [], [], []
                 threads: dict[str, list[float]] = {}
                 t0 = time.monotonic()
