@@ -144,6 +144,12 @@ class _StreamDevice(abc.ABC, Generic[T]):
         self._thread = threading.Thread(target=target, name=name, daemon=True)
         self._thread.start()
 
+    @property
+    def reader_native_id(self) -> int | None:
+        """The OS thread id of the reader thread while it runs (to give it a scheduling priority), else None."""
+        t = self._thread
+        return t.native_id if t is not None and t.is_alive() else None
+
     def _stop_reader(self) -> None:
         """Stop the reader thread (waiting up to 2 s real time for it), then ``_close`` the device.
 

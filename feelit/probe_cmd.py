@@ -125,10 +125,14 @@ def _hardware(args: argparse.Namespace) -> Iterator[tuple[Any, Any, Any, Any]]:
         # the RTDE watchdog: a hung, dead or disconnected client stops the arm (10 Hz on a real arm)
         # and the controller-side force ceiling: the program halts above it whatever this client does
         arm = URArm(robot, clock=clock, watchdog_hz=rig.watchdog_hz if rig is not None else 10.0,
-                    controller_force_ceiling_n=args.controller_force_ceiling_n)
+                    controller_force_ceiling_n=args.controller_force_ceiling_n, rt_priority=args.rt_priority)
         stack.callback(arm.close)
         arm.connect()
         stack.enter_context(ft)
+        if args.rt_priority > 0 and ft.reader_native_id is not None:
+            from probe.realtime import set_rt_priority
+
+            set_rt_priority(ft.reader_native_id, args.rt_priority, "F/T reader")
         yield arm, ft, arm.clock, rig
 
 
@@ -256,6 +260,7 @@ def probe_cmd(args: argparse.Namespace) -> int:
                 raise ValueError(f"log file {p} exists (pass --overwrite, another --log, or `feelit recover` a .part)")
     args.ft_stale_s = cfg.safety.ft_stale_s
     args.controller_force_ceiling_n = controller_ceiling(cfg)
+    args.rt_priority = int(cfg.safety.rt_priority)
 
     # log records go above the live status line (or the confirmation prompt), never glued onto it
     line = StatusLine(sys.stdout)

@@ -221,6 +221,10 @@ class SafetyConfig:
     controller_force_ceiling_n: float = 70.0
     #: pause Python's garbage collector during a probe (probe.realtime.quiet_gc)
     pause_gc: bool = True
+    #: SCHED_FIFO priority of the monitor thread, the F/T reader and the arm state poller during a
+    #: session (probe.realtime.rt_thread); 0 = normal scheduling. Where the OS refuses it, one
+    #: warning and normal priority
+    rt_priority: int = 50
     #: the arm is the mock cell on this host (its controller shares the host, and it may run faster
     #: than real time): the staleness limits may then be relaxed up to MOCK_CELL_STALE_MAX_S.
     #: `feelit probe` refuses it on a real arm
@@ -248,6 +252,8 @@ BOUNDS: dict[str, tuple[float, float, str]] = {
     "safety.controller_force_ceiling_n": (10.0, 150.0, "a backstop above the client's limits (also checked: at "
                                                        "least max_normal_force_n + max_force_mismatch_n), below "
                                                        "the UR's 150 N default protective-stop limit"),
+    "safety.rt_priority": (0, 90, "SCHED_FIFO priority (0 = normal scheduling); above 90 competes with the "
+                                  "kernel's own real-time threads"),
     "safety.max_force_mismatch_n": (5.0, 100.0, "the arm's force estimate is good to about 10 N (CB3), "
                                                 "less on e-Series; 100 N would hide a blind sensor"),
     "approach.speed_mm_s": (1.0, 250.0, "250 mm/s: the usual reduced-mode tool speed for collaborative work"),

@@ -25,7 +25,7 @@ import threading
 import time
 from typing import Iterator
 
-__all__ = ["quiet_gc", "SWITCH_INTERVAL_S", "thread_cpu_s", "cpu_share"]
+__all__ = ["quiet_gc", "SWITCH_INTERVAL_S", "thread_cpu_s", "cpu_share", "rt_thread", "set_rt_priority"]
 
 #: the interpreter's thread switch interval during a probe (CPython's default is 5 ms)
 SWITCH_INTERVAL_S = 0.0005
@@ -92,4 +92,53 @@ def cpu_share(before: dict[str, float], after: dict[str, float], wall_s: float) 
         return {}
     d = {k: (v - before.get(k, 0.0)) / wall_s * 100.0 for k, v in after.items()}
     return dict(sorted(((k, round(v, 1)) for k, v in d.items() if v > 0), key=lambda kv: -kv[1]))
+
+
+_warned: set[str] = set()
+
+
+def set_rt_priority(native_id: int, priority: int, what: str) -> bool:
+    """Run the thread ``native_id`` (0: the calling one) under ``SCHED_FIFO`` at ``priority``
+    (1..99; 0 = normal scheduling). Linux; needs CAP_SYS_NICE or an ``rtprio`` limit (as ur_rtde's
+    own real-time threads do). Where it is not allowed this logs one warning and returns False:
+    the session runs on, at normal priority."""
+    try:
+        if priority > 0:
+            os.sched_setscheduler(native_id, os.SCHED_FIFO, os.sched_param(priority))
+        else:
+            os.sched_setscheduler(native_id, os.SCHED_OTHER, os.sched_param(0))
+        return True
+    except (OSError, AttributeError) as e:
+        if what not in _warned:  # once per thread role and process, not once per probe
+            _warned.add(what)
+            log.warning("%s: real-time priority %d not set (%s): it runs at normal priority; allow it with an "
+                        "rtprio limit (e.g. /etc/security/limits.d) or set safety.rt_priority = 0", what, priority, e)
+        return False
+
+
+@contextlib.contextmanager
+def rt_thread(priority: int, what: str = "probe monitor") -> Iterator[bool]:
+    """The calling thread under ``SCHED_FIFO`` at ``priority`` inside the block, its previous
+    policy after (``priority`` 0: change nothing). Yields whether the priority was set.
+
+    Why: on a loaded host the scheduler may leave the monitor waiting for a core for tens of ms
+    (a busy process per core is enough); a real-time thread preempts them. Its loop sleeps every
+    period, so it never starves the host (and Linux caps real-time threads at 95 % of a core)."""
+    if priority <= 0:
+        yield False
+        return
+    try:
+        old_policy, old_param = os.sched_getscheduler(0), os.sched_getparam(0)
+    except (OSError, AttributeError):
+        yield False
+        return
+    ok = set_rt_priority(0, priority, what)
+    try:
+        yield ok
+    finally:
+        if ok:
+            try:
+                os.sched_setscheduler(0, old_policy, old_param)
+            except OSError:
+                log.warning("%s: could not restore the thread's scheduling policy", what)
 

@@ -752,6 +752,7 @@ def run_probe(arm: Arm, ft: ForceTorqueSensor, config: ProbeConfig, target: Targ
     with contextlib.ExitStack() as stack:
         stack.enter_context(signals.stop_signals())  # SIGINT, SIGTERM, SIGHUP: one recorded way to end
         stack.enter_context(realtime.quiet_gc(config.safety.pause_gc))
+        stack.enter_context(realtime.rt_thread(config.safety.rt_priority))
         r.ft_sub = stack.enter_context(ft.subscribe(maxsize=1_000_000))  # type: ignore[attr-defined]
         r.arm_sub = stack.enter_context(arm.subscribe(maxsize=1_000_000))  # type: ignore[attr-defined]
         r.t_start = clk.monotonic_ns()

@@ -23,7 +23,7 @@ def test_shipped_defaults_equal_the_dataclass_defaults_and_the_issue():
 def test_every_value_has_a_unit_or_is_dimensionless_by_name():
     units = ("_mm", "_mm_s", "_mm_s2", "_n", "_s", "_hz", "_m", "_kg", "_deg", "_rad")
     dimensionless = {"normal", "direction", "order", "measurement", "settle_tolerance", "post_tare", "max_fn_cv",
-                     "min_stick_samples", "min_kinetic_samples", "sensor_frame", "pause_gc", "mock_cell", "controller_guard"}
+                     "min_stick_samples", "min_kinetic_samples", "sensor_frame", "pause_gc", "mock_cell", "controller_guard", "rt_priority"}
     for sec in dataclasses.fields(ProbeConfig):
         for f in dataclasses.fields(sec.type if isinstance(sec.type, type) else type(getattr(ProbeConfig(), sec.name))):
             assert f.name in dimensionless or f.name.endswith(units), f"{sec.name}.{f.name} has no unit in its name"

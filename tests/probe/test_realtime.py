@@ -56,3 +56,19 @@ def test_thread_cpu_names_the_thread_that_burnt_it():
     assert next(iter(share)) == "test-spinner"  # largest first
     assert share["test-spinner"] == round(after["test-spinner"] / wall * 100, 1)
     assert "test-spinner" not in thread_cpu_s()  # gone with the thread
+
+
+def test_rt_thread_sets_fifo_and_restores_the_policy():
+    """Inside: SCHED_FIFO at the priority, where the OS allows it (root or an rtprio limit; where it
+    does not, the block runs unchanged and says so); after: the thread's previous policy, always."""
+    import os
+
+    from probe.realtime import rt_thread
+
+    before = (os.sched_getscheduler(0), os.sched_getparam(0).sched_priority)
+    with rt_thread(10, "test thread") as ok:
+        now = (os.sched_getscheduler(0), os.sched_getparam(0).sched_priority)
+        assert now == ((os.SCHED_FIFO, 10) if ok else before)
+    assert (os.sched_getscheduler(0), os.sched_getparam(0).sched_priority) == before
+    with rt_thread(0) as ok:
+        assert not ok and (os.sched_getscheduler(0), os.sched_getparam(0).sched_priority) == before
