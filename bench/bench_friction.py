@@ -9,7 +9,8 @@ sensor, 10 degree slopes on every other seed, host-stamp jitter; the UR built-in
 500 Hz, 1.5 N). Per row (coefficient pair x sensor/noise, ``--seeds`` probes): worst and rms error of
 the static and kinetic coefficients, the coverage of the +-1 sd and +-2 sd intervals (static:
 ``mu_static_sd``; kinetic: ``mu_kinetic_se``, its standard error, which is ``measurement_sd`` for a
-kinetic measurement), and how many probes raised a flag. Then the adversarial cases and whether
+kinetic measurement), the median reported sd (the row's noise floor: the worst of 20 Gaussian
+errors is typically 2.2-2.5 sd), and how many probes raised a flag. Then the adversarial cases and whether
 each got its expected flag.
 """
 from __future__ import annotations
@@ -30,19 +31,21 @@ from frictiongen import adversarial_cases, generate, sweep_cases  # noqa: E402
 from probe.friction import QualityFlag, extract_friction  # noqa: E402
 
 
-def _stats(err: np.ndarray, sd: np.ndarray) -> tuple[float, float, float, float]:
+def _stats(err: np.ndarray, sd: np.ndarray) -> tuple[float, float, float, float, float]:
+    """Worst |error|, rms error, coverage of +-1 sd and +-2 sd, and the median reported sd."""
     ok = np.isfinite(err) & np.isfinite(sd)
     if not ok.any():
-        return (math.nan,) * 4
+        return (math.nan,) * 5
     e, s = np.abs(err[ok]), sd[ok]
-    return float(e.max()), float(np.sqrt(np.mean(e ** 2))), float(np.mean(e <= s)), float(np.mean(e <= 2 * s))
+    return (float(e.max()), float(np.sqrt(np.mean(e ** 2))), float(np.mean(e <= s)), float(np.mean(e <= 2 * s)),
+            float(np.median(s)))
 
 
 def sweep(seeds: int) -> dict[str, object]:
     print(f"sweep: rows of {seeds} probes (Fn 10 N, 30 mm at 10 mm/s); errors are |estimate - truth|; "
           "cov1/cov2: fraction within 1/2 reported sd")
-    print(f"{'mu_s mu_k sensor noise':<22} | {'static: max':>11} {'rms':>7} {'cov1':>5} {'cov2':>5} | "
-          f"{'kinetic: max':>12} {'rms':>7} {'cov1':>5} {'cov2':>5} | flagged")
+    print(f"{'mu_s mu_k sensor noise':<22} | {'static: max':>11} {'rms':>7} {'cov1':>5} {'cov2':>5} {'sd':>7} | "
+          f"{'kinetic: max':>12} {'rms':>7} {'cov1':>5} {'cov2':>5} {'se':>7} | flagged")
     summary: dict[str, list[float]] = {}
     all_s, all_k = [], []
     for name, cases in sweep_cases(seeds):
@@ -67,15 +70,15 @@ def sweep(seeds: int) -> dict[str, object]:
         worst[0] = max(worst[0], st[0] if nan_s == 0 else math.inf)
         worst[1] = max(worst[1], kt[0])
         extra = f" ({nan_s} static NaN)" if nan_s else ""
-        print(f"{name:<22} | {st[0]:11.4f} {st[1]:7.4f} {st[2]:5.2f} {st[3]:5.2f} | {kt[0]:12.4f} {kt[1]:7.4f} "
-              f"{kt[2]:5.2f} {kt[3]:5.2f} | {nflag}/{len(cases)} {','.join(sorted(why))}{extra}")
+        print(f"{name:<22} | {st[0]:11.4f} {st[1]:7.4f} {st[2]:5.2f} {st[3]:5.2f} {st[4]:7.4f} | {kt[0]:12.4f} "
+              f"{kt[1]:7.4f} {kt[2]:5.2f} {kt[3]:5.2f} {kt[4]:7.4f} | {nflag}/{len(cases)} {','.join(sorted(why))}{extra}")
     s = np.hstack(all_s)
     k = np.hstack(all_k)
     cs, ck = _stats(s[0], s[1]), _stats(k[0], k[1])
     print(f"overall coverage: static {cs[2]:.3f} / {cs[3]:.3f}, kinetic {ck[2]:.3f} / {ck[3]:.3f} (goal 0.68 / 0.95)")
     for key, (ws, wk) in summary.items():
         print(f"worst over {key:>8} N: static {ws:.4f}, kinetic {wk:.4f}")
-    return {"worst": summary, "coverage_static": cs[2:], "coverage_kinetic": ck[2:]}
+    return {"worst": summary, "coverage_static": cs[2:4], "coverage_kinetic": ck[2:4]}
 
 
 def adversarial(seeds: int) -> dict[str, tuple[int, int]]:

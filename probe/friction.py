@@ -43,7 +43,11 @@ tool actually moved -- towards its farthest point in the drag --, ``t2 = n x t1`
    tool's drag travel ``x`` (not on the ratio, which is no straight line when Fn moves):
    a stick line ``Ft = a + b x`` (the tip's tangential compliance loads linearly with
    travel, whatever Fn does), then sliding ``Ft = c Fn_f(t)`` (Coulomb: proportional to
-   the filtered normal force). The least-squares change point over every break that
+   the filtered normal force). When that run starts the drag, the stick line also takes the
+   rest under load just before it (``load.settle_s``, the routine's settle at the target
+   force, at zero travel): the contact is stuck there and the tangential force is continuous
+   when the tool starts, so those samples pin the line's intercept (a short ramp of a stiff
+   tip has few samples of its own). The least-squares change point over every break that
    leaves at least ``_MIN_SLIDE_SAMPLES`` (so a late breakaway is found where it is, not
    3 mm early), constrained to a rising ramp and a force that drops at breakaway. A
    breakaway rings down over a few ms (the tip's resonance), so the step model counts
@@ -53,34 +57,38 @@ tool actually moved -- towards its farthest point in the drag --, ``t2 = n x t1`
    to the end of the drag (less than ``min_slide_mm`` of sliding) is a late breakaway;
    both ``NO_SLIP``.
 6. Static coefficient: the stick line at the onset (the peak force) divided by Fn at the
-   onset. Fn there is the zero-phase low-pass of the raw Fn whose cutoff (from
-   ``_FN_CUTOFFS`` x the filter cutoff) has the least estimated mean squared error: filtered
-   sensor noise plus the fluctuation the filter removes (the mean squared difference from the
-   widest candidate, less its noise share). Its sd combines, in quadrature: the line's
+   onset. Fn there is denoised in the transform domain over the same run (:func:`_fn_at_slip`:
+   the DCT coefficients above ``_FN_DCT_THRESHOLD`` noise sd are the force controller's
+   fluctuation at whatever frequencies it has; a fixed low-pass either passes the noise or
+   cuts a 10 Hz fluctuation). Its sd combines, in quadrature: the line's
    regression sd at the onset (inflated by the lag-1 autocorrelation of the residuals for
    ripple or misfit), the spread of the peak over the candidate breaks weighted by their
    likelihood (a small drop in much noise leaves the break uncertain), 1.5 samples of
    slip-point resolution, Fn's estimated error, and the tare bias error on Ft and Fn.
-   Assumptions: the stick ramp is straight in travel up to the peak (a Mindlin-like
+   Assumptions: the stick ramp is straight in travel from the rest to the peak (a Mindlin-like
    rounding before gross slip would bias the peak low by the rounding); the tool moves
-   steadily through the breakaway; Fn fluctuates slowly compared with the widest cutoff.
-   Kinetic coefficient: the median of the zero-phase filtered signed ratio over steady
-   sliding (drag travel beyond ``kinetic_start_mm`` and ``onset_settle_mm`` past the onset,
-   tool moving, not within a re-loading stretch of one stick-ramp length after a contact
-   loss); ``mu_kinetic_sd`` is its spread (1.4826 MAD), ``mu_kinetic_se`` its standard
-   error: batch means over 1 mm of travel (ripple and Fn coupling are correlated, which
-   a white-noise formula misses) plus the tare bias error.
+   steadily through the breakaway; the normal force is smooth (its fluctuation is a few
+   strong spectral lines or a slow trend, not broadband noise of its own).
+   Kinetic coefficient: over steady sliding (drag travel beyond ``kinetic_start_mm`` and
+   ``onset_settle_mm`` past the onset, tool moving, not within a re-loading stretch of one
+   stick-ramp length after a contact loss), the Huber M-estimate of ``mu`` in ``Ft = mu Fn``
+   on the raw forces (:func:`_kinetic_level`; for Gaussian noise the ratio of sums, 95 %
+   efficient, where the median of the ratio is 64 %; spikes count linearly, not squared);
+   ``mu_kinetic_sd`` is the spread of the filtered ratio (1.4826 MAD), ``mu_kinetic_se`` the
+   estimate's standard error: the linearised variance from 1 mm batches of travel (ripple
+   and Fn coupling are correlated, which a white-noise formula misses) plus the tare bias
+   error.
 7. Quality flags (:class:`QualityFlag`, each with a human-readable reason); any
    raised flag withholds the measurement unless ``force=True``.
 """
 from __future__ import annotations
 
 import enum
-import functools
 import math
 from dataclasses import dataclass, field
 
 import numpy as np
+from scipy.fft import dct
 from scipy.signal import butter, sosfilt, sosfilt_zi, sosfiltfilt
 from scipy.spatial.transform import Rotation
 
@@ -94,8 +102,13 @@ _LOADED_FRACTION = 0.5  #: mu is computed, and contact counts as held, where fil
 _ONSET_RESOLUTION = 1.5  #: sd of the located slip sample (samples): the peak falls between samples, the ring-down blurs it
 _HINGE_SAMPLES = 8  #: the breakaway's ring-down is modelled as a straight descent over this many samples
 _MIN_SLIDE_SAMPLES = 10  #: the change-point search leaves at least this many samples of sliding
-_FN_CUTOFFS = (0.5, 1.0, 2.0, 4.0)  #: Fn at the slip point: candidate cutoffs, x filter.cutoff_hz
+_FN_DCT_THRESHOLD = 5.0  #: Fn at the slip point: DCT coefficients above this many noise sd are signal
+#: the plug-in sd of the thresholded estimate misses the variance of keeping or dropping the
+#: coefficients near the threshold; on bench/bench_friction.py the plug-in sd is 1.3-2.8 x too
+#: small per row (rms z of the Fn error), 1.5 brings the static coverage per row to 0.6-0.95 / 0.9-1.0
+_FN_SD_FACTOR = 1.5
 _KINETIC_BLOCK_M = 1e-3  #: batch length (travel) of the kinetic standard error
+_HUBER_K = 1.345  #: Huber's tuning constant: 95 % efficiency for Gaussian noise
 
 
 class QualityFlag(enum.IntFlag):
@@ -134,7 +147,7 @@ class FrictionResult:
     mu_static_sd: float
     mu_kinetic: float
     mu_kinetic_sd: float  #: robust sd (spread) of mu over steady sliding
-    mu_kinetic_se: float  #: standard error of the kinetic median
+    mu_kinetic_se: float  #: standard error of the kinetic estimate
     n_stick: int
     n_kinetic: int
     n_samples: int
@@ -465,12 +478,22 @@ def extract_friction(data: ProbeData, config: ProbeConfig, target: Target, *, fo
     wruns = _runs(win[dr_idx])
     a0, a1 = max(wruns, key=lambda r: x_drag[r[1] - 1] - x_drag[r[0]])
     idx = dr_idx[a0:a1]
+    n_pre = 0
+    rest_n = int(round(config.load.settle_s * fs))
+    if a0 == 0 and rest_n > 0:
+        # the rest under load before the drag: the contact is stuck at zero travel, so these samples
+        # pin the stick line's intercept (the tangential force is continuous when the tool starts)
+        i0 = int(idx[0])
+        pre = np.arange(max(0, i0 - rest_n), i0)
+        pre = pre[::-1][np.cumprod(loaded[pre[::-1]]).astype(bool)][::-1]
+        n_pre = len(pre)
+        idx = np.concatenate([pre, idx])
     xs = travel[idx]
     fts = -ft1[idx]  # raw friction force, N (friction opposes the drag)
     fnw = fn_f[idx]
     n = len(idx)
     step = max(float(np.median(np.abs(np.diff(xs)))) if n > 1 else 0.0, 1e-9)
-    lo = max(ex.min_stick_samples, 3)
+    lo = max(ex.min_stick_samples, 3) + n_pre
     hi = n - _MIN_SLIDE_SAMPLES
     onset_k = -1
     f_peak = sd_line = b = b_r = drop = sigma_l = math.nan
@@ -531,7 +554,7 @@ def extract_friction(data: ProbeData, config: ProbeConfig, target: Target, *, fo
                 # regression sd at the onset, inflated for correlated residuals (lag-1 AR: ripple, misfit)
                 sd_line = sigma_l * math.sqrt((1.0 / nk + (x_on - mx) ** 2 / vxx) * (1 + rho) / (1 - rho))
                 f_peak = my + b * (x_on - mx)
-    n_stick = onset_k + 1 if onset_k >= 0 else 0
+    n_stick = onset_k + 1 - n_pre if onset_k >= 0 else 0
     mu_static = sd_static = math.nan
     slip = onset_k >= 0 and math.isfinite(b) and b > 0
     x_onset = float(xs[onset_k]) if onset_k >= 0 else math.nan
@@ -558,7 +581,9 @@ def extract_friction(data: ProbeData, config: ProbeConfig, target: Target, *, fo
     # ---------------------------------------------------------------- 6. static: peak force / Fn at the slip
     if slip:
         i_on = int(idx[onset_k])
-        fn_slip, sd_fn = _fn_at_slip(fn, idx, i_on, noise_sd, config, fs)
+        # Fn over the drag's contact run and the rest under load before it
+        seg0 = int(idx[0])
+        fn_slip, sd_fn = _fn_at_slip(fn[seg0: int(idx[-1]) + 1], i_on - seg0, noise_sd)
         mu_static = f_peak / fn_slip
         var_tare = float(bias_var[i_on])
         var_fn = sd_fn ** 2 + var_tare
@@ -573,7 +598,7 @@ def extract_friction(data: ProbeData, config: ProbeConfig, target: Target, *, fo
     if onset_k >= 0:
         onset_ns = int(t[idx[onset_k]])
         phase[win_idx] = Phase.SLIDING
-        phase[idx[: onset_k + 1]] = Phase.STICK
+        phase[idx[n_pre: onset_k + 1]] = Phase.STICK
         phase[idx[onset_k]] = Phase.SLIP_ONSET
         moving = np.abs(speed) >= 0.5 * config.drag.speed_mm_s * 1e-3
         start_x = max(ex.kinetic_start_mm * 1e-3, x_onset + ex.onset_settle_mm * 1e-3)
@@ -589,10 +614,10 @@ def extract_friction(data: ProbeData, config: ProbeConfig, target: Target, *, fo
         if n_kin:
             phase[kin_idx] = Phase.STEADY
             yk = -ft1_f[kin_idx] / fn_f[kin_idx]
-            mu_kin = float(np.median(yk))
-            sd_kin = float(1.4826 * np.median(np.abs(yk - mu_kin)))
-            se_kin = _kinetic_se(travel[kin_idx], -ft1[kin_idx] / fn_f[kin_idx], fn_mean, mu_kin,
-                                 float(bias_var[kin_idx].mean()))
+            med = float(np.median(yk))
+            sd_kin = float(1.4826 * np.median(np.abs(yk - med)))
+            mu_kin, se_kin = _kinetic_level(travel[kin_idx], -ft1[kin_idx], fn[kin_idx], med,
+                                            float(bias_var[kin_idx].mean()))
             slide_speed = float(np.median(np.abs(speed[kin_idx])))
     # direction: mean friction force against the motion within tolerance (over steady sliding, or
     # without one, over the loaded drag past kinetic_start_mm)
@@ -664,54 +689,54 @@ def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
     return list(zip(np.flatnonzero(d == 1).tolist(), np.flatnonzero(d == -1).tolist()))
 
 
-@functools.lru_cache(maxsize=32)
-def _fn_filters(order: int, cutoff_hz: float, fs_key: float) -> tuple[tuple[np.ndarray, ...], np.ndarray]:
-    """The Fn-at-slip candidate filters (``_FN_CUTOFFS`` x ``cutoff_hz``, below 0.4 fs) for a sample
-    rate rounded to three digits, and their zero-phase impulse responses (rows), for noise gains."""
-    cands = sorted({min(f * cutoff_hz, 0.4 * fs_key) for f in _FN_CUTOFFS})
-    soss = tuple(butter(order, fc, btype="low", fs=fs_key, output="sos") for fc in cands)
-    imp = np.zeros(1201)
-    imp[600] = 1.0
-    return soss, np.array([sosfiltfilt(sos, imp) for sos in soss])
-
-
-def _fn_at_slip(fn: np.ndarray, run: np.ndarray, i_on: int, noise_sd: float, config: ProbeConfig,
-                fs: float) -> tuple[float, float]:
-    """Normal force at the slip sample and its sd (N): zero-phase low-pass of the raw ``fn`` within
-    +-0.5 s of the slip inside the contact run ``run`` (contiguous sample indices), with the cutoff,
-    from ``_FN_CUTOFFS`` x the filter cutoff, that minimises the estimated mean squared error: the
-    filtered noise ``(noise_sd * gain)^2`` plus the fluctuation the filter removes, measured as the
-    mean squared difference from the widest filter minus that difference's noise share."""
-    half = int(0.5 * fs)
-    a, e = max(int(run[0]), i_on - half), min(int(run[-1]) + 1, i_on + half + 1)
-    seg = fn[a:e]
-    soss, h = _fn_filters(config.filter.order, config.filter.cutoff_hz, float(f"{fs:.3g}"))
-    pad = min(len(seg) - 1, 3 * (2 * len(soss[0]) + 1))
-    ys = [sosfiltfilt(sos, seg, padlen=pad) for sos in soss]
-    edge = min(int(0.05 * fs), len(seg) // 4)
-    inner = slice(edge, len(seg) - edge)
-    best = (math.inf, 0.0)
-    for k, yv in enumerate(ys):
-        noise_var = (noise_sd * float(np.linalg.norm(h[k]))) ** 2
-        lost = float(np.mean((yv[inner] - ys[-1][inner]) ** 2)) - (noise_sd * float(np.linalg.norm(h[k] - h[-1]))) ** 2
-        mse = noise_var + max(lost, 0.0)
-        if mse < best[0]:
-            best = (mse, float(yv[i_on - a]))
-    return best[1], math.sqrt(best[0])
-
-
-def _kinetic_se(x: np.ndarray, ratio: np.ndarray, fn_mean: float, mu: float, bias_var: float) -> float:
-    """Standard error of the kinetic level: batch means over 1 mm blocks of travel (captures ripple and
-    Fn coupling, which white-noise formulas miss) and the tare's bias error on Ft and Fn."""
+def _kinetic_level(x: np.ndarray, f: np.ndarray, fnr: np.ndarray, mu0: float, bias_var: float) -> tuple[float, float]:
+    """Kinetic coefficient and its standard error from the raw friction force ``f`` and raw normal force
+    ``fnr`` (N) over steady sliding at travel ``x`` (m): the Huber M-estimate of ``mu`` in
+    ``f = mu fnr + e`` with unweighted residuals (for Gaussian noise it is the ratio of sums
+    ``sum f / sum fnr``, unbiased under noise on ``fnr``; large residuals count linearly), started at
+    ``mu0``, scale from the residuals' MAD; a fixed number of reweighting steps (deterministic). The se:
+    the linearised variance with residual scores summed over 1 mm blocks of travel (batch means:
+    ripple and Fn coupling are correlated), plus the tare's bias error on Ft and Fn."""
+    mu = mu0
+    for _ in range(4):
+        r = f - mu * fnr
+        s = max(1.4826 * float(np.median(np.abs(r - np.median(r)))), 1e-9)
+        w = np.minimum(1.0, _HUBER_K * s / np.maximum(np.abs(r), 1e-300))
+        mu = float(np.dot(w, f) / np.dot(w, fnr))
+    r = f - mu * fnr
+    psi = np.clip(r, -_HUBER_K * s, _HUBER_K * s)
+    dpsi = np.abs(r) <= _HUBER_K * s
     blk = np.floor((x - x[0]) / _KINETIC_BLOCK_M).astype(np.int64)
+    sums = np.bincount(blk, weights=psi)
     counts = np.bincount(blk)
-    sums = np.bincount(blk, weights=ratio)
-    full = counts >= max(10, int(0.5 * np.median(counts[counts > 0])))
-    means = sums[full] / counts[full]
-    nb = len(means)
+    nb = int(np.sum(counts > 0))
+    denom = float(np.dot(dpsi, fnr))
     if nb >= 3:
-        var_stat = float(np.var(means, ddof=1)) / nb
+        var_stat = float(np.sum(sums ** 2)) / denom ** 2 * nb / (nb - 1)
     else:
-        var_stat = float(np.var(ratio)) / max(len(ratio), 1)
+        var_stat = float(np.dot(psi, psi)) / denom ** 2
+    fn_mean = float(np.mean(fnr))
     var_tare = bias_var * (1.0 + mu * mu) / (fn_mean * fn_mean)
-    return math.sqrt(var_stat + var_tare)
+    return mu, math.sqrt(var_stat + var_tare)
+
+
+def _fn_at_slip(seg: np.ndarray, k: int, noise_sd: float) -> tuple[float, float]:
+    """Normal force (N) at sample ``k`` of the raw normal force ``seg`` (a contact run) and its sd:
+    transform-domain denoising. ``seg``'s orthonormal DCT-II (its even extension has no jump at the
+    ends, so a smooth signal's energy stays in few coefficients) keeps the coefficients above
+    ``_FN_DCT_THRESHOLD`` noise sd (signal: the load level, the force controller's fluctuation at
+    whatever frequencies it has) and the lowest three (the level and trend); the rest is noise.
+    Variance: the kept coefficients' noise at ``k``, plus the dropped coefficients' excess over the
+    noise (a sinusoid's leakage below the threshold), the sum times ``_FN_SD_FACTOR`` for the
+    keep-or-drop choice near the threshold."""
+    n = len(seg)
+    c = dct(seg, norm="ortho")
+    keep = np.abs(c) > _FN_DCT_THRESHOLD * noise_sd
+    keep[:3] = True
+    j = np.arange(n)
+    phi = np.cos(np.pi * j * (2 * k + 1) / (2 * n)) * math.sqrt(2.0 / n)  # the DCT-II basis at sample k
+    phi[0] = math.sqrt(1.0 / n)
+    value = float(np.dot(c[keep], phi[keep]))
+    s2 = noise_sd ** 2
+    var = s2 * float(np.sum(phi[keep] ** 2)) + max(float(np.sum((c[~keep] ** 2 - s2) * phi[~keep] ** 2)), 0.0)
+    return value, _FN_SD_FACTOR * math.sqrt(var)

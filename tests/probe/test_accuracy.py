@@ -42,6 +42,8 @@ def test_builtin_sensor_in_the_base_frame_at_500_hz():
     r = probe_once(0.5, 0.4, 0.05, seed=5, config=cfg, ft_source="ur", ft_rate_hz=500.0)
     f = r.friction
     assert r.abort is None and f.ok, (r.abort, f and f.reasons)
-    assert abs(f.mu_kinetic - 0.4) <= 0.01
+    # 1.5 N at 500 Hz: the kinetic se is 0.006-0.008 (1 s tares of 500 samples, ~1,250 steady-sliding
+    # samples; docs/readme/friction2.md), so 0.01 was 1.5 se; 3 se holds 99.7 % of honest estimates
+    assert abs(f.mu_kinetic - 0.4) <= 3 * f.mu_kinetic_se < 0.03
     assert abs(f.mu_static - 0.5) <= 0.05
     assert f.sample_rate_hz == pytest.approx(500.0)

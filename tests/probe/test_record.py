@@ -28,8 +28,13 @@ def test_a_format_1_record_reads_and_replays_with_the_samples_it_used(tmp_path, 
         assert len(data.wrench_ns) > 1000 and len(data.pose_ns) > 500
         f = friction_from_log(reader, 7)
         logged = next(m.msg for m in reader.messages("/probe/result"))
-        # the window selects exactly the logged samples: the kinetic median over them is bit-identical
-        assert f.mu_kinetic == logged.mu_kinetic
+        # the window selects exactly the logged samples (the traces below are equal at every logged
+        # stamp). The kinetic estimate over them changed on purpose (issue 19, second round: the Huber
+        # M-estimate on the raw forces replaced the median of the filtered ratio, which wastes a third
+        # of the data): the logged 0.4463 was the median, the estimate now differs by less than its
+        # standard error (0.013 over these 29 steady samples at 500 Hz)
+        assert f.mu_kinetic != logged.mu_kinetic
+        assert abs(f.mu_kinetic - logged.mu_kinetic) <= f.mu_kinetic_se
         # issue 19 changed the static fit on purpose: this 12 mm drag slips at 9.9 mm; the old change-point
         # search could not place the slip later than 3 mm before the end and handed out 0.5235 from a slip
         # point 0.9 mm early. Now: NO_SLIP (2.1 mm of sliding, 3 mm needed) on top of the old TOO_FEW_SAMPLES.
