@@ -89,6 +89,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from scipy.fft import dct
+from scipy.ndimage import binary_dilation
 from scipy.signal import butter, sosfilt, sosfilt_zi, sosfiltfilt
 from scipy.spatial.transform import Rotation
 
@@ -103,11 +104,13 @@ _ONSET_RESOLUTION = 1.5  #: sd of the located slip sample (samples): the peak fa
 _HINGE_SAMPLES = 8  #: the breakaway's ring-down is modelled as a straight descent over this many samples
 _MIN_SLIDE_SAMPLES = 10  #: the change-point search leaves at least this many samples of sliding
 _FN_DCT_THRESHOLD = 5.0  #: Fn at the slip point: DCT coefficients above this many noise sd are signal
+_FN_DCT_NEIGHBOURS = 4  #: ... and so are those within this many of one, above _FN_DCT_LOW noise sd
+_FN_DCT_LOW = 2.5
 #: the plug-in sd of the thresholded estimate misses the variance of keeping or dropping the
 #: coefficients near the threshold; on bench/bench_friction.py the plug-in sd is 1.3-2.8 x too
 #: small per row (rms z of the Fn error), 1.5 brings the static coverage per row to 0.6-0.95 / 0.9-1.0
 _FN_SD_FACTOR = 1.5
-_KINETIC_BLOCK_M = 1e-3  #: batch length (travel) of the kinetic standard error
+_KINETIC_BLOCK_M = 2e-3  #: batch length (travel) of the kinetic standard error
 _HUBER_K = 1.345  #: Huber's tuning constant: 95 % efficiency for Gaussian noise
 
 
@@ -725,7 +728,8 @@ def _fn_at_slip(seg: np.ndarray, k: int, noise_sd: float) -> tuple[float, float]
     transform-domain denoising. ``seg``'s orthonormal DCT-II (its even extension has no jump at the
     ends, so a smooth signal's energy stays in few coefficients) keeps the coefficients above
     ``_FN_DCT_THRESHOLD`` noise sd (signal: the load level, the force controller's fluctuation at
-    whatever frequencies it has) and the lowest three (the level and trend); the rest is noise.
+    whatever frequencies it has), their neighbours above ``_FN_DCT_LOW`` noise sd (the leakage of a
+    line between DCT frequencies) and the lowest three (the level and trend); the rest is noise.
     Variance: the kept coefficients' noise at ``k``, plus the dropped coefficients' excess over the
     noise (a sinusoid's leakage below the threshold), the sum times ``_FN_SD_FACTOR`` for the
     keep-or-drop choice near the threshold."""
@@ -733,6 +737,10 @@ def _fn_at_slip(seg: np.ndarray, k: int, noise_sd: float) -> tuple[float, float]
     c = dct(seg, norm="ortho")
     keep = np.abs(c) > _FN_DCT_THRESHOLD * noise_sd
     keep[:3] = True
+    # a spectral line between two DCT frequencies leaks into its neighbours: keep those above a lower
+    # threshold too (hysteresis), or the leakage cut off biases the value at k
+    near = binary_dilation(keep, structure=np.ones(2 * _FN_DCT_NEIGHBOURS + 1, bool))
+    keep |= near & (np.abs(c) > _FN_DCT_LOW * noise_sd)
     j = np.arange(n)
     phi = np.cos(np.pi * j * (2 * k + 1) / (2 * n)) * math.sqrt(2.0 / n)  # the DCT-II basis at sample k
     phi[0] = math.sqrt(1.0 / n)
