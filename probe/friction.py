@@ -75,7 +75,7 @@ tool actually moved -- towards its farthest point in the drag --, ``t2 = n x t1`
    on the raw forces (:func:`_kinetic_level`; for Gaussian noise the ratio of sums, 95 %
    efficient, where the median of the ratio is 64 %; spikes count linearly, not squared);
    ``mu_kinetic_sd`` is the spread of the filtered ratio (1.4826 MAD), ``mu_kinetic_se`` the
-   estimate's standard error: the linearised variance from 1 mm batches of travel (ripple
+   estimate's standard error: the linearised variance from 2 mm batches of travel (ripple
    and Fn coupling are correlated, which a white-noise formula misses) plus the tare bias
    error.
 7. Quality flags (:class:`QualityFlag`, each with a human-readable reason); any
@@ -698,7 +698,7 @@ def _kinetic_level(x: np.ndarray, f: np.ndarray, fnr: np.ndarray, mu0: float, bi
     ``f = mu fnr + e`` with unweighted residuals (for Gaussian noise it is the ratio of sums
     ``sum f / sum fnr``, unbiased under noise on ``fnr``; large residuals count linearly), started at
     ``mu0``, scale from the residuals' MAD; a fixed number of reweighting steps (deterministic). The se:
-    the linearised variance with residual scores summed over 1 mm blocks of travel (batch means:
+    the linearised variance with residual scores summed over 2 mm blocks of travel (batch means:
     ripple and Fn coupling are correlated), plus the tare's bias error on Ft and Fn."""
     mu = mu0
     for _ in range(4):

@@ -150,3 +150,82 @@ def test_wrench_status_must_be_one_per_sample():
     bad = replace(g.data, wrench_status=np.zeros(3, np.uint32))  # e.g. only the logged non-OK statuses
     with pytest.raises(ValueError, match="one status per wrench sample"):
         extract_friction(bad, g.config, g.target)
+
+
+# ---------------------------------------------------------------- the estimators (issue 19, second round)
+
+def test_fn_at_the_slip_follows_a_fluctuation_a_low_pass_cuts():
+    # a force controller's 4 % fluctuation at 7.3 Hz with its 2.7x harmonic (19.7 Hz), 3 s at 1 kHz:
+    # a 10 Hz low-pass (the display filter) cuts the harmonic and passes noise; the DCT threshold keeps
+    # the lines. Over 60 noise draws at 1.5 N the DCT's rms error must be clearly below the low-pass's
+    # (measured 0.10 vs 0.19 N; the rms of 60 draws scatters by ~10 %), and its sd must track its
+    # error (rms z measured 0.9; 0.6..1.5 allows for the draws)
+    from scipy.signal import butter, sosfiltfilt
+
+    from probe.friction import _fn_at_slip
+
+    fs, n, k = 1000.0, 3000, 700
+    t = np.arange(n) / fs
+    true = 10.0 * (1 + 0.04 * np.sin(2 * np.pi * 7.3 * t + 0.3) + 0.04 / 3 * np.sin(2 * np.pi * 19.71 * t + 1.0))
+    sos = butter(4, 10.0, fs=fs, output="sos")
+    rng = np.random.default_rng(2)
+    e, z, e_lp = [], [], []
+    for _ in range(60):
+        y = true + 1.5 * rng.standard_normal(n)
+        v, sd = _fn_at_slip(y, k, 1.5)
+        e.append(v - true[k])
+        z.append((v - true[k]) / sd)
+        e_lp.append(sosfiltfilt(sos, y)[k] - true[k])
+    rms = float(np.sqrt(np.mean(np.square(e))))
+    assert rms < 0.75 * float(np.sqrt(np.mean(np.square(e_lp))))
+    assert 0.6 <= float(np.sqrt(np.mean(np.square(z)))) <= 1.5
+
+
+def test_kinetic_estimate_is_efficient_honest_and_robust():
+    from scipy.signal import butter, sosfiltfilt
+
+    from probe.friction import _kinetic_level
+
+    # 2,500 steady samples at 1 kHz (25 mm at 10 mm/s), mu 0.5 at 10 N with 3 % Fn fluctuation, 1.5 N
+    # white noise on both axes: the white-noise bound is 1.5 sqrt(1 + 0.5^2) / 10 / sqrt(2500) = 0.00335
+    fs, m = 1000.0, 2500
+    x = np.arange(m) * 1e-5
+    fn0 = 10.0 * (1 + 0.03 * np.sin(2 * np.pi * 4.0 * np.arange(m) / fs))
+    sos = butter(4, 10.0, fs=fs, output="sos")
+    rng = np.random.default_rng(3)
+    err, med, z = [], [], []
+    for _ in range(100):
+        fnr = fn0 + 1.5 * rng.standard_normal(m)
+        f = 0.5 * fn0 + 1.5 * rng.standard_normal(m)
+        mu, se = _kinetic_level(x, f, fnr, float(np.median(f / fnr)), 0.0)
+        err.append(mu - 0.5)
+        z.append((mu - 0.5) / se)
+        med.append(float(np.median(sosfiltfilt(sos, f) / sosfiltfilt(sos, fnr))) - 0.5)  # the old estimator
+    sd = float(np.std(err))
+    assert sd <= 1.15 * 0.00335  # within the draws' scatter (7 % for 100) of the bound
+    assert sd < float(np.std(med))  # better than the median of the filtered ratio (measured 6 %)
+    assert 0.8 <= float(np.sqrt(np.mean(np.square(z)))) <= 1.25  # the se means what it says
+    # spikes: 2 % of the samples 40 N off move the mean by 0.08; the Huber estimate by about 2 se
+    fnr = fn0 + 1.5 * rng.standard_normal(m)
+    f = 0.5 * fn0 + 1.5 * rng.standard_normal(m)
+    clean, se = _kinetic_level(x, f, fnr, 0.5, 0.0)
+    f[::50] += 40.0
+    spiky, _ = _kinetic_level(x, f, fnr, float(np.median(f / fnr)), 0.0)
+    assert f.sum() / fnr.sum() - clean > 0.07
+    assert abs(spiky - clean) <= 3 * se
+
+
+def test_the_rest_before_the_drag_pins_the_stick_line_but_is_not_stick():
+    # a stiff tip (2500 N/m at mu_s 0.15: 0.6 mm of ramp, ~80 samples with the start's acceleration) at
+    # 0.5 N: the 200 samples of the rest under load (load.settle_s) before the drag fix the line's
+    # intercept; they stay OUTSIDE the drag's phases (the logged trace is the drag's) and n_stick counts
+    # the drag's stick samples only
+    errs = []
+    for seed in range(6):
+        g, r = _run(Case(0.15, 0.12, 0.5, seed=seed, kt_n_m=2500.0, slope_deg=0.0))
+        assert r.ok, r.reasons
+        d0, d1 = g.data.drag_window_ns
+        assert not np.any(r.phase[(r.t_ns < d0) | (r.t_ns > d1)] != Phase.OUTSIDE)
+        assert r.n_stick == np.count_nonzero((r.phase == Phase.STICK) | (r.phase == Phase.SLIP_ONSET)) < 150
+        errs.append(abs(r.mu_static - 0.15) / r.mu_static_sd)
+    assert max(errs) <= 3.0  # the short ramp's error is what its sd says
