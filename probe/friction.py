@@ -107,8 +107,9 @@ _FN_DCT_THRESHOLD = 5.0  #: Fn at the slip point: DCT coefficients above this ma
 _FN_DCT_NEIGHBOURS = 4  #: ... and so are those within this many of one, above _FN_DCT_LOW noise sd
 _FN_DCT_LOW = 2.5
 #: the plug-in sd of the thresholded estimate misses the variance of keeping or dropping the
-#: coefficients near the threshold; on bench/bench_friction.py the plug-in sd is 1.3-2.8 x too
-#: small per row (rms z of the Fn error), 1.5 brings the static coverage per row to 0.6-0.95 / 0.9-1.0
+#: coefficients near the threshold; on bench/bench_friction.py the rms of the Fn error over the
+#: plug-in sd is 0.8-2.6 per row (median 1.6); x 1.5 gives a static coverage of 0.71 / 0.95 overall
+#: and an rms error/sd of 0.67-1.34 per row (docs/readme/friction2.md)
 _FN_SD_FACTOR = 1.5
 _KINETIC_BLOCK_M = 2e-3  #: batch length (travel) of the kinetic standard error
 _HUBER_K = 1.345  #: Huber's tuning constant: 95 % efficiency for Gaussian noise
