@@ -733,11 +733,11 @@ class ProbeResult(Message):
     measurement_value: float
     measurement_sd: float
     frame_id: str = "base"
-    #: samples in the stick ramp (static fit) and in steady sliding (kinetic median); 0 in logs
+    #: samples in the stick ramp (static fit) and in steady sliding (kinetic estimate); 0 in logs
     #: written before these fields existed
     n_stick: int = 0
     n_kinetic: int = 0
-    mu_kinetic_se: float = math.nan  #: standard error of the kinetic median
+    mu_kinetic_se: float = math.nan  #: standard error of the kinetic estimate
 
     _FLOATS: ClassVar[tuple[str, ...]] = ("mu_static", "mu_static_sd", "mu_kinetic", "mu_kinetic_sd",
                                           "normal_force_n", "slide_speed_m_s", "measurement_value",
