@@ -216,7 +216,7 @@ def run_demo(opts: DemoOptions, out: TextIO | None = None) -> dict[str, Any]:
     from probe.session import RegionTracker, SessionOutcome, StatusPrinter, run_session
 
     from mock_hw.rig import MockRig, RigConfig
-    from mock_hw.scene import Camera, TableScene, evaluate_map
+    from mock_hw.scene import Camera, TableScene, evaluate_map, scene_record, write_scene_record
     from mock_hw.segnet import SegNet, SegNetConfig
 
     from .session_log import StreamRecorder, routine_log, static_transforms
@@ -352,6 +352,8 @@ def run_demo(opts: DemoOptions, out: TextIO | None = None) -> dict[str, Any]:
     # -------------------------------------------------------------------- report
     map_dir = opts.out_dir / "map"
     smap.save(map_dir)
+    # which table made this map: `feelit probe --mock --map` lays out the same contact world from it
+    write_scene_record(map_dir, scene_record(scene))
     ply = export_ply(smap, opts.out_dir / "map_friction.ply", color_by="property")
     png_class, png_mu = export_topdown(smap, opts.out_dir)
     report_png = _report_png(scene, smap, after, opts.out_dir / "report.png", targets)

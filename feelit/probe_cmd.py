@@ -25,6 +25,7 @@ import logging
 import signal
 import sys
 import time
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Iterator
 
@@ -49,6 +50,11 @@ def register(subparsers: Any) -> None:
     p.add_argument("--mock-speed", type=float, default=1.0, metavar="X",
                    help="with --mock: simulated seconds per real second [1]; on a busy machine also relax "
                         "the F/T staleness limit, e.g. --set safety.ft_stale_s=0.1")
+    p.add_argument("--mock-scene", default="auto", metavar="auto|uniform|SEED",
+                   help="with --mock: the mock cell's contact world. auto: the table the map was made from (its "
+                        "scene.json, written by `feelit demo` and `feelit look --mock`), else a uniform surface; "
+                        "uniform: mu_s 0.50 / mu_k 0.40 everywhere; SEED: the demo's table with that seed [auto]. "
+                        "A map and a mock cell that disagree are reported before anything moves")
     g = p.add_mutually_exclusive_group()
     g.add_argument("--targets", metavar="FILE", help="TOML file of [[target]] point_m/normal entries")
     g.add_argument("--at", action="append", default=[], metavar="X,Y,Z[,NX,NY,NZ]",
@@ -111,7 +117,11 @@ def _hardware(args: argparse.Namespace) -> Iterator[tuple[Any, Any, Any, Any]]:
 
             if not 0.1 <= args.mock_speed <= 8:
                 raise ValueError(f"--mock-speed must be in [0.1, 8], got {args.mock_speed}")
-            rig = stack.enter_context(MockRig(RigConfig(host=args.robot or "127.0.0.2", speed=args.mock_speed)))
+            world = getattr(args, "mock_world", None)
+            rig = stack.enter_context(MockRig(RigConfig(
+                host=args.robot or "127.0.0.2", speed=args.mock_speed,
+                patches=world.patches if world is not None else (),
+                surface_z_m=world.surface_z_m if world is not None else 0.0)))
             robot, ft_spec, clock = rig.robot_host, rig.ft_spec, rig.clock
         else:
             if not args.robot or not args.ft:
@@ -194,6 +204,8 @@ def probe_cmd(args: argparse.Namespace) -> int:
     if args.mock and args.ft:
         raise ValueError("--ft with --mock: the mock cell brings its own sensor (drop --ft, or drop --mock to "
                          "use the sensor)")
+    if args.mock_scene != "auto" and not args.mock:
+        raise ValueError(f"--mock-scene {args.mock_scene}: only with --mock (it lays out the mock cell's table)")
     overrides = _overrides(args.overrides)
     relaxed: dict[str, float] = {}
     if args.mock:
@@ -235,6 +247,7 @@ def probe_cmd(args: argparse.Namespace) -> int:
     smap = None
     if args.map or args.frames:
         smap = _open_map(args, table)
+    args.mock_world = mock_world(args.mock_scene, table, args.map or args.frames) if args.mock else None
     log_path = Path(args.log) if args.log else Path("runs") / time.strftime("probe-%Y%m%d-%H%M%S.mcap")
     if log_path.suffix != ".mcap":
         raise ValueError(f"--log {log_path}: the session log's name must end in .mcap")
@@ -267,6 +280,12 @@ def probe_cmd(args: argparse.Namespace) -> int:
     with stop_signals(), _log_above(line), _hardware(args) as (arm, ft, clock, rig):
         arm.check_ready()
         print(format_plan(cfg, targets, arm.info, ft.info, regions))
+        world = args.mock_world
+        if world is not None:
+            print(f"mock cell: {world.describe()}")
+            if world.mismatch is not None:
+                # one line, before anything moves (and in the log's metadata below)
+                log.warning("map and mock cell disagree: %s", world.mismatch)
         if relaxed:
             print("mock cell: staleness limits relaxed to " + ", ".join(f"{k} = {v * 1e3:g} ms" for k, v in
                                                                        relaxed.items() if k != "safety.mock_cell")
@@ -295,6 +314,8 @@ def probe_cmd(args: argparse.Namespace) -> int:
             "mock_relaxation": {k: repr(v) for k, v in relaxed.items()} or {"none": ""},
             "material_table": table_metadata(table),
         }
+        if world is not None:
+            meta["mock_scene"] = world.metadata()
         vm = vision_metadata(getattr(smap, "vision", None))
         if vm is not None:
             meta["vision_model"] = vm
@@ -358,6 +379,61 @@ def _record_streams(raw_log: Any, slog: Any, arm: Any, ft: Any, cfg: Any, clock:
                                sensor_frame=cfg.tool.sensor_frame)
     raw_log.add_close_hook(StreamRecorder(slog, arm, ft, static=static).start().stop)
     return routine_log(slog)
+
+
+@dataclass(frozen=True)
+class MockWorld:
+    """The mock cell's contact world for ``feelit probe --mock`` and whether it is the map's table.
+
+    ``cell``: the scene record the cell is laid out from (:func:`mock_hw.scene.scene_record`; None: the
+    uniform default surface); ``map_record``: the record beside the map or frame folder (None: none);
+    ``mismatch``: one phrase when the two disagree (or there is no map to agree with: None)."""
+
+    cell: dict[str, Any] | None
+    map_record: dict[str, Any] | None
+    mismatch: str | None
+    has_map: bool
+    patches: tuple[Any, ...] = ()
+    surface_z_m: float = 0.0
+
+    def describe(self) -> str:
+        from mock_hw.scene import describe_record
+
+        what = describe_record(self.cell) if self.cell is not None else "a uniform surface (mu_s 0.50, mu_k 0.40)"
+        if not self.has_map:
+            return what
+        return what + (", the map's table" if self.mismatch is None else "")
+
+    def metadata(self) -> dict[str, str]:
+        from mock_hw.scene import describe_record
+
+        return {"cell": describe_record(self.cell) if self.cell is not None else "uniform",
+                "cell_record": json.dumps(self.cell), "map": describe_record(self.map_record),
+                "agrees": "n/a" if not self.has_map else ("yes" if self.mismatch is None else "no"),
+                "mismatch": self.mismatch or ""}
+
+
+def mock_world(spec: str, table: Any, source_dir: str | None) -> MockWorld:
+    """The contact world ``--mock-scene`` names (``auto``, ``uniform`` or a seed of the demo's table),
+    checked against the scene record of the map or frame folder ``source_dir`` (None: no map)."""
+    from mock_hw.scene import demo_scene_record, read_scene_record, record_mismatch, record_world_patches
+
+    map_rec = read_scene_record(source_dir) if source_dir else None
+    text = str(spec).strip().lower()
+    if text == "auto":
+        cell = map_rec
+    elif text == "uniform":
+        cell = None
+    else:
+        try:
+            seed = int(text)
+        except ValueError:
+            raise ValueError(f"--mock-scene {spec!r}: expected auto, uniform or an integer seed") from None
+        cell = demo_scene_record(table, seed)
+    mismatch = record_mismatch(map_rec, cell) if source_dir else None
+    patches = tuple(record_world_patches(cell)) if cell is not None else ()
+    return MockWorld(cell, map_rec, mismatch, bool(source_dir), patches,
+                     float(cell["table_z_m"]) if cell is not None else 0.0)
 
 
 def _map_out(args: argparse.Namespace) -> Path:

@@ -46,7 +46,11 @@ class RigConfig:
     """What the mock cell is made of."""
 
     host: str = "127.0.0.2"  #: loopback address of the mock UR controller
+    #: the contact world's materials (e.g. ``mock_hw.scene.record_world_patches`` of the map's scene);
+    #: none: a uniform surface (``WorldConfig``'s default friction)
     patches: tuple[Patch, ...] = ()
+    #: height of the surface in the base frame (m): a scene's ``table_z_m``
+    surface_z_m: float = 0.0
     seed: int = 0
     #: simulated seconds per real second (both processes share the clock)
     speed: float = 1.0
@@ -97,7 +101,7 @@ def _child(conn: Any, cfg: RigConfig, clock: ScaledClock, slot: _SharedWrench) -
     logging.getLogger().handlers.clear()  # the parent prints; the child logs only warnings to stderr
     logging.basicConfig(level=logging.WARNING, format="mock-rig %(levelname)s %(name)s: %(message)s")
     try:
-        world = ContactWorld(WorldConfig(patches=cfg.patches), seed=cfg.seed, start_ns=clock.monotonic_ns())
+        world = ContactWorld(WorldConfig(surface_z_m=cfg.surface_z_m, patches=cfg.patches), seed=cfg.seed, start_ns=clock.monotonic_ns())
         ctl = URControllerCore(host=cfg.host, world=world, clock=clock, remote_control=cfg.remote_control).start()
         stop = threading.Event()
         rft = None

@@ -46,6 +46,14 @@ __all__ = [
     "default_boxes",
     "write_synthetic_folder",
     "segment_mask",
+    "SCENE_RECORD",
+    "scene_record",
+    "demo_scene_record",
+    "write_scene_record",
+    "read_scene_record",
+    "record_world_patches",
+    "describe_record",
+    "record_mismatch",
     "PatchReport",
     "MapEvaluation",
     "evaluate_map",
@@ -237,6 +245,7 @@ class TableScene:
         if not self.patches:
             raise ValueError("a scene needs at least one patch")
         self.table_z_m = float(table_z_m)
+        self.center_xy_m = (float(center_xy_m[0]), float(center_xy_m[1]))
         self.depth_noise = bool(depth_noise)
         self.seed = int(seed)
         xs = [p.x_min_m for p in self.patches] + [p.x_max_m for p in self.patches]
@@ -276,17 +285,7 @@ class TableScene:
         kinetic = ``kinetic_ratio * mu``. Box tops follow as raised patches
         (``height_m`` = box height; the world's last listed patch wins).
         """
-        from mock_hw.world import Patch as WorldPatch
-
-        out = [WorldPatch(p.x_min_m, p.x_max_m, p.y_min_m, p.y_max_m, p.mu, kinetic_ratio * p.mu, p.name)
-               for p in self.patches]
-        if include_boxes:
-            for b in self.boxes:
-                cx, cy = b.center_xy_m
-                sx, sy, sz = b.size_m
-                out.append(WorldPatch(cx - sx / 2, cx + sx / 2, cy - sy / 2, cy + sy / 2, b.mu, kinetic_ratio * b.mu,
-                                      b.name, height_m=sz))
-        return out
+        return record_world_patches(scene_record(self), kinetic_ratio, include_boxes)
 
     def patch_at(self, x: float, y: float) -> Patch | None:
         """The patch under table point (x, y) (m), or None off the table."""
@@ -442,6 +441,158 @@ def write_synthetic_folder(out_dir: str | Path, scene: TableScene, poses: Sequen
         "table_z_m": scene.table_z_m}
     (path / "truth.json").write_text(json.dumps(truth, indent=2))
     return path
+
+
+# ----------------------------------------------------------------------------- which scene made a map
+
+#: the file beside ``map.json`` (or a frame folder's ``frames.json``) naming the mock scene the
+#: map was made from, so the mock cell (:class:`mock_hw.rig.MockRig`) can lay out the same table
+SCENE_RECORD = "scene.json"
+_RECORD_FORMAT = "feelit-mock-scene"
+
+
+def _rect(p: Patch) -> list[float]:
+    return [p.x_min_m, p.x_max_m, p.y_min_m, p.y_max_m]
+
+
+def _record(table_name: str, seed: int, center_xy_m: Sequence[float], table_z_m: float, patches: Sequence[Patch],
+            boxes: Sequence[Box]) -> dict[str, Any]:
+    return {"format": _RECORD_FORMAT, "version": 1, "table": str(table_name), "seed": int(seed),
+            "center_xy_m": [float(center_xy_m[0]), float(center_xy_m[1])], "table_z_m": float(table_z_m),
+            "patches": [{"name": p.name, "class": p.class_name, "mu": float(p.mu), "rect_m": _rect(p)}
+                        for p in patches],
+            "boxes": [{"name": b.name, "class": b.class_name, "mu": float(b.mu),
+                       "center_xy_m": [float(v) for v in b.center_xy_m], "size_m": [float(v) for v in b.size_m]}
+                      for b in boxes]}
+
+
+def scene_record(scene: "TableScene") -> dict[str, Any]:
+    """What made ``scene``, JSON-ready: the table's name, the seed, the placement (m, world = robot
+    base frame) and every patch and box with its true class and ``mu`` (the contact world needs
+    nothing else: :func:`record_world_patches`)."""
+    return _record(getattr(scene.table, "name", ""), scene.seed, scene.center_xy_m, scene.table_z_m,
+                   scene.patches, scene.boxes)
+
+
+def demo_scene_record(table: Any, seed: int, center_xy_m: Sequence[float] = (0.0, 0.0)) -> dict[str, Any]:
+    """The record of ``TableScene(table, seed=seed, center_xy_m=...)`` (the demo's table with its
+    default patches and boxes), without building the scene (no open3d)."""
+    c = (float(center_xy_m[0]), float(center_xy_m[1]))
+    return _record(getattr(table, "name", ""), seed, c, 0.0, default_patches(table, seed=seed, center_xy_m=c),
+                   default_boxes(table, seed=seed, center_xy_m=c))
+
+
+def write_scene_record(directory: str | Path, record: dict[str, Any]) -> Path:
+    """Write ``record`` as ``directory/scene.json``; returns the path."""
+    import json
+
+    path = Path(directory) / SCENE_RECORD
+    path.write_text(json.dumps(record, indent=1))
+    return path
+
+
+def _numbers(v: Any, n: int, where: str) -> list[float]:
+    if not isinstance(v, list) or len(v) != n or not all(isinstance(x, (int, float)) and not isinstance(x, bool)
+                                                          and math.isfinite(x) for x in v):
+        raise ValueError(f"{where} must be {n} finite numbers")
+    return [float(x) for x in v]
+
+
+def read_scene_record(directory: str | Path) -> dict[str, Any] | None:
+    """The checked ``scene.json`` of a map or frame folder, or None when it has none.
+
+    ``ValueError`` naming the file and the field for a malformed record (rectangles empty,
+    ``mu`` not a finite number in [0, 2], unknown format)."""
+    import json
+
+    path = Path(directory) / SCENE_RECORD
+    if not path.is_file():
+        return None
+    try:
+        rec = json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, ValueError) as e:
+        raise ValueError(f"{path}: not a readable JSON scene record ({e})") from None
+    if not isinstance(rec, dict) or rec.get("format") != _RECORD_FORMAT:
+        raise ValueError(f"{path}: format must be {_RECORD_FORMAT!r}")
+    for key in ("seed", "table_z_m", "patches", "boxes", "center_xy_m"):
+        if key not in rec:
+            raise ValueError(f"{path}: no {key!r}")
+    if not isinstance(rec["seed"], int) or isinstance(rec["seed"], bool):
+        raise ValueError(f"{path}: seed must be an integer")
+    _numbers(rec["center_xy_m"], 2, f"{path}: center_xy_m")
+    _numbers([rec["table_z_m"]], 1, f"{path}: table_z_m")
+    for key in ("patches", "boxes"):
+        items = rec[key]
+        if not isinstance(items, list) or len(items) > 1000:
+            raise ValueError(f"{path}: {key} must be a list (at most 1000)")
+        for i, it in enumerate(items):
+            where = f"{path}: {key}[{i}]"
+            if not isinstance(it, dict) or not isinstance(it.get("name"), str):
+                raise ValueError(f"{where} must be an object with a name")
+            (mu,) = _numbers([it.get("mu")], 1, f"{where}.mu")
+            if not 0.0 <= mu <= 2.0:
+                raise ValueError(f"{where}.mu must be in [0, 2], got {mu}")
+            if key == "patches":
+                x0, x1, y0, y1 = _numbers(it.get("rect_m"), 4, f"{where}.rect_m")
+                if not (x0 < x1 and y0 < y1):
+                    raise ValueError(f"{where}.rect_m is empty")
+            else:
+                _numbers(it.get("center_xy_m"), 2, f"{where}.center_xy_m")
+                if min(_numbers(it.get("size_m"), 3, f"{where}.size_m")) <= 0:
+                    raise ValueError(f"{where}.size_m must be positive")
+    if not rec["patches"]:
+        raise ValueError(f"{path}: patches is empty")
+    return rec
+
+
+def record_world_patches(record: dict[str, Any], kinetic_ratio: float = 0.8, include_boxes: bool = True) -> list[Any]:
+    """A scene record's materials as ``mock_hw.world.Patch`` rectangles (static ``mu`` as recorded,
+    kinetic ``kinetic_ratio * mu``; box tops as raised patches, listed last so they win)."""
+    from mock_hw.world import Patch as WorldPatch
+
+    out = [WorldPatch(*p["rect_m"], p["mu"], kinetic_ratio * p["mu"], p["name"]) for p in record["patches"]]
+    if include_boxes:
+        for b in record["boxes"]:
+            (cx, cy), (sx, sy, sz) = b["center_xy_m"], b["size_m"]
+            out.append(WorldPatch(cx - sx / 2, cx + sx / 2, cy - sy / 2, cy + sy / 2, b["mu"], kinetic_ratio * b["mu"],
+                                  b["name"], height_m=sz))
+    return out
+
+
+def describe_record(record: dict[str, Any] | None) -> str:
+    """One phrase: ``mock scene seed 1 (friction, 8 patches, 3 boxes, centre 0.00, 0.00 m)``."""
+    if record is None:
+        return "no mock scene"
+    cx, cy = record["center_xy_m"]
+    return (f"mock scene seed {record['seed']} ({record.get('table') or 'table'}, {len(record['patches'])} patches, "
+            f"{len(record['boxes'])} boxes, centre {cx:.2f}, {cy:.2f} m)")
+
+
+def record_mismatch(map_record: dict[str, Any] | None, cell_record: dict[str, Any] | None) -> str | None:
+    """Why a map (made from ``map_record``; None: not from a mock scene) and a mock cell laid out as
+    ``cell_record`` (None: the uniform default surface) disagree, in one phrase; None if they agree
+    (same patches and boxes, rectangles and ``mu`` within 1e-9)."""
+    if map_record is None and cell_record is None:
+        return ("the map records no mock scene and the mock cell is a uniform surface (mu_s 0.50, mu_k 0.40): "
+                "its touches measure that, not the map's materials")
+    if map_record is None:
+        return f"the map records no mock scene (not made in the mock cell); the mock cell is {describe_record(cell_record)}"
+    if cell_record is None:
+        return (f"the map was made from {describe_record(map_record)}; the mock cell is a uniform surface "
+                "(mu_s 0.50, mu_k 0.40)")
+
+    def items(r: dict[str, Any]) -> list[tuple[str, tuple[float, ...]]]:
+        return ([(p["name"], (p["mu"], *p["rect_m"])) for p in r["patches"]]
+                + [(b["name"], (b["mu"], *b["center_xy_m"], *b["size_m"])) for b in r["boxes"]])
+
+    a, b = items(map_record), items(cell_record)
+    same = (len(a) == len(b) and abs(map_record["table_z_m"] - cell_record["table_z_m"]) <= 1e-9
+            and all(na == nb and np.allclose(va, vb, rtol=0.0, atol=1e-9) for (na, va), (nb, vb) in zip(a, b)))
+    if same:
+        return None
+    d_map, d_cell = describe_record(map_record), describe_record(cell_record)
+    why = " (the same description, but the patches or their friction differ)" if d_map == d_cell else ""
+    return f"the map was made from {d_map}; the mock cell is {d_cell}{why}"
 
 
 # ----------------------------------------------------------------------------- reporting for the demo
