@@ -105,29 +105,31 @@ def _overrides(items: list[str]) -> dict[str, str]:
 
 
 @contextlib.contextmanager
-def _hardware(args: argparse.Namespace) -> Iterator[tuple[Any, Any, Any, Any]]:
-    """(arm, ft, clock, rig-or-None), connected and started; closed on exit."""
+def hardware(*, mock: bool, robot: str | None, ft_spec: str | None, mock_speed: float = 1.0,
+             world: "MockWorld | None" = None, ft_stale_s: float = 0.02) -> Iterator[tuple[Any, Any, Any, Any]]:
+    """(arm, ft, clock, rig-or-None), connected and started; closed on exit. ``mock``: a mock cell
+    (:class:`mock_hw.rig.MockRig` on the loopback address ``robot``, default 127.0.0.2; its contact
+    world ``world``, default a uniform surface) instead of the UR at ``robot`` and the sensor ``ft_spec``."""
     from drivers import open_ft
     from drivers.ur import URArm
 
     rig = None
     with contextlib.ExitStack() as stack:
-        if args.mock:
+        if mock:
             from mock_hw.rig import MockRig, RigConfig
 
-            if not 0.1 <= args.mock_speed <= 8:
-                raise ValueError(f"--mock-speed must be in [0.1, 8], got {args.mock_speed}")
-            world = getattr(args, "mock_world", None)
+            if not 0.1 <= mock_speed <= 8:
+                raise ValueError(f"--mock-speed must be in [0.1, 8], got {mock_speed}")
             rig = stack.enter_context(MockRig(RigConfig(
-                host=args.robot or "127.0.0.2", speed=args.mock_speed,
+                host=robot or "127.0.0.2", speed=mock_speed,
                 patches=world.patches if world is not None else (),
                 surface_z_m=world.surface_z_m if world is not None else 0.0)))
             robot, ft_spec, clock = rig.robot_host, rig.ft_spec, rig.clock
         else:
-            if not args.robot or not args.ft:
+            if not robot or not ft_spec:
                 raise ValueError("--robot and --ft are required (or --mock for the mock cell)")
-            robot, ft_spec, clock = args.robot, args.ft, None
-        ft_kw: dict[str, Any] = {"stale_after_s": args.ft_stale_s}
+            clock = None
+        ft_kw: dict[str, Any] = {"stale_after_s": ft_stale_s}
         if rig is not None and ft_spec.startswith("can:slcan:"):
             ft_kw["sleep_after_open"] = 0  # the mock adapter does not reset on open (real ones may: keep python-can's 2 s)
         ft = open_ft(ft_spec, clock=clock, **ft_kw)  # SpecError (exit 2) before touching the arm
@@ -137,6 +139,50 @@ def _hardware(args: argparse.Namespace) -> Iterator[tuple[Any, Any, Any, Any]]:
         arm.connect()
         stack.enter_context(ft)
         yield arm, ft, arm.clock, rig
+
+
+def _hardware(args: argparse.Namespace) -> Any:
+    return hardware(mock=args.mock, robot=args.robot, ft_spec=args.ft, mock_speed=args.mock_speed,
+                    world=getattr(args, "mock_world", None), ft_stale_s=args.ft_stale_s)
+
+
+def config_from_args(args: argparse.Namespace, mock: bool, mock_speed: float) -> tuple[Any, dict[str, Any]]:
+    """The probe config of ``--config``, ``--set`` and ``--workspace`` (unvalidated), with the mock
+    cell's relaxed staleness limits when ``mock``: ``(config, relaxed)``. A real arm needs the
+    workspace box set and never runs with ``safety.mock_cell``."""
+    from probe.config import load_config
+
+    overrides = _overrides(args.overrides)
+    relaxed: dict[str, Any] = {}
+    if mock:
+        from .demo import mock_relaxation
+
+        # the mock controller shares this host (a real one is its own computer): its state stream
+        # stalls with the host, so the staleness limits are relaxed (printed, logged)
+        relaxed = {k: v for k, v in mock_relaxation(mock_speed).items() if k not in overrides}
+        overrides = {**{k: (str(v).lower() if isinstance(v, bool) else repr(v)) for k, v in relaxed.items()},
+                     **overrides}
+    if args.workspace:
+        overrides.update(_workspace(args.workspace))
+    cfg = load_config(args.config, overrides, validate=False)
+    if cfg.safety.mock_cell and not mock:
+        raise ValueError("safety.mock_cell = true relaxes the staleness limits for the simulated cell; a real arm "
+                         "never runs with it")
+    if not mock and not _workspace_was_set(args, cfg):
+        raise ValueError("set the workspace box before a real arm moves: --workspace X0,Y0,Z0,X1,Y1,Z1 (base frame, "
+                         "m) or safety.workspace_min_m / workspace_max_m in --config; the default "
+                         f"{list(cfg.safety.workspace_min_m)}..{list(cfg.safety.workspace_max_m)} m holds the robot "
+                         "itself and the space below its base")
+    return cfg, relaxed
+
+
+def format_relaxed(relaxed: dict[str, Any]) -> str:
+    """The mock cell's relaxed staleness limits as one line ('' when none was relaxed)."""
+    if not any(k != "safety.mock_cell" for k in relaxed):
+        return ""
+    return ("mock cell: staleness limits relaxed to " + ", ".join(f"{k} = {v * 1e3:g} ms" for k, v in relaxed.items()
+                                                                  if k != "safety.mock_cell")
+            + " (the mock controller shares this host; a real arm keeps 20 / 100 / 100 ms)")
 
 
 def _workspace(text: str) -> dict[str, str]:
@@ -193,7 +239,6 @@ def probe_cmd(args: argparse.Namespace) -> int:
     from logs import SessionLog
 
     from probe.answer import table_metadata, vision_metadata
-    from probe.config import load_config
     from probe.filtering import FilteredWrenchLog
     from probe.routine import ProbeInterrupted
     from probe.signals import StopSignal, stop_signals
@@ -206,27 +251,7 @@ def probe_cmd(args: argparse.Namespace) -> int:
                          "use the sensor)")
     if args.mock_scene != "auto" and not args.mock:
         raise ValueError(f"--mock-scene {args.mock_scene}: only with --mock (it lays out the mock cell's table)")
-    overrides = _overrides(args.overrides)
-    relaxed: dict[str, float] = {}
-    if args.mock:
-        from .demo import mock_relaxation
-
-        # the mock controller shares this host (a real one is its own computer): its state stream
-        # stalls with the host, so the staleness limits are relaxed (printed, logged)
-        relaxed = {k: v for k, v in mock_relaxation(args.mock_speed).items() if k not in overrides}
-        overrides = {**{k: (str(v).lower() if isinstance(v, bool) else repr(v)) for k, v in relaxed.items()},
-                     **overrides}
-    if args.workspace:
-        overrides.update(_workspace(args.workspace))
-    cfg = load_config(args.config, overrides, validate=False)
-    if cfg.safety.mock_cell and not args.mock:
-        raise ValueError("safety.mock_cell = true relaxes the staleness limits for the simulated cell; a real arm "
-                         "never runs with it")
-    if not args.mock and not _workspace_was_set(args, cfg):
-        raise ValueError("set the workspace box before a real arm moves: --workspace X0,Y0,Z0,X1,Y1,Z1 (base frame, "
-                         "m) or safety.workspace_min_m / workspace_max_m in --config; the default "
-                         f"{list(cfg.safety.workspace_min_m)}..{list(cfg.safety.workspace_max_m)} m holds the robot "
-                         "itself and the space below its base")
+    cfg, relaxed = config_from_args(args, args.mock, args.mock_speed)
     if args.targets:
         targets = load_targets(args.targets)
     else:
@@ -286,10 +311,8 @@ def probe_cmd(args: argparse.Namespace) -> int:
             if world.mismatch is not None:
                 # one line, before anything moves (and in the log's metadata below)
                 log.warning("map and mock cell disagree: %s", world.mismatch)
-        if relaxed:
-            print("mock cell: staleness limits relaxed to " + ", ".join(f"{k} = {v * 1e3:g} ms" for k, v in
-                                                                       relaxed.items() if k != "safety.mock_cell")
-                  + " (the mock controller shares this host; a real arm keeps 20 / 100 / 100 ms)")
+        if format_relaxed(relaxed):
+            print(format_relaxed(relaxed))
         if args.dry_run:
             print("dry run: everything checked, nothing moved")
             return 0

@@ -161,6 +161,8 @@ class _Motion:
     twist: np.ndarray = field(default_factory=lambda: np.zeros(6))
     t_end_ns: int | None = None  # speed with a duration
     start_dist: float = 0.0
+    #: move: the orientation has reached the target (snapped to it): no rotation work per sub-step
+    rot_done: bool = False
 
 
 class ContactWorld:
@@ -475,11 +477,17 @@ class ContactWorld:
                     lin = d / dt  # land exactly on the target (the speed is tiny by now)
             else:
                 lin = np.zeros(3)
-            if np.array_equal(m.target[3:], self._rotvec):
+            if m.rot_done or np.array_equal(m.target[3:], self._rotvec):
                 r_err, ang_d = None, 0.0  # the usual case: orientation already right
             else:
                 r_err = (m.target_rot * self._rot.inv()).as_rotvec()
                 ang_d = float(np.linalg.norm(r_err))
+                if ang_d <= 1e-9:
+                    # arrived (to rounding): snap once, so the rest of the move does no rotation
+                    # arithmetic (a turn ends in about a second; the move's translation may go on)
+                    self._set_rot(m.target_rot)
+                    m.rot_done = True
+                    r_err, ang_d = None, 0.0
             if r_err is not None and ang_d > 1e-9:
                 w = min(cfg.max_angular_speed_rad_s, self._brake_speed(ang_d, cfg.max_angular_accel_rad_s2, dt))
                 ang = self._ramp(v[3:], r_err * (w / ang_d), cfg.max_angular_accel_rad_s2, dt)

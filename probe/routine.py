@@ -62,7 +62,7 @@ from .record import EVENTS_TOPIC, METADATA_PREFIX, RESULT_TOPIC, probe_metadata,
 
 __all__ = [
     "run_probe", "ProbeResult", "ProbeStatus", "EventRecord", "AbortReason", "ProbeInterrupted", "ProbeLog",
-    "LoopStats", "RunOptions",
+    "LoopStats", "RunOptions", "MovesResult", "run_moves", "MOVES_EVENT_ID",
 ]
 
 _logger = logging.getLogger(__name__)
@@ -822,6 +822,92 @@ def run_probe(arm: Arm, ft: ForceTorqueSensor, config: ProbeConfig, target: Targ
     if stop is not None:
         raise ProbeInterrupted(result, stop.signum)
     return result
+
+
+#: the probe id of :func:`run_moves`' events: the largest ``ProbeEvent.probe_id`` (uint32), never a probe's
+MOVES_EVENT_ID = 2**32 - 1
+
+
+@dataclass(frozen=True)
+class MovesResult:
+    """What :func:`run_moves` did: ``reached[k]`` = ``(t_at_rest_ns, t_leave_ns)`` of each pose reached
+    (clock of the arm), the abort (None: every pose reached), the events, and the stop signal
+    that ended it (None: none; the caller exits as for an interrupted probe)."""
+
+    reached: tuple[tuple[int, int], ...]
+    abort: AbortReason | None
+    events: tuple[EventRecord, ...]
+    signum: int | None = None
+
+
+def run_moves(arm: Arm, ft: ForceTorqueSensor, config: ProbeConfig, poses: Sequence[Sequence[float]], *,
+              dwell: Callable[[int, int], bool] | None = None, dwell_timeout_s: float = 10.0,
+              clock: Clock | None = None, log: ProbeLog | None = None, move_id: int = MOVES_EVENT_ID,
+              what: str = "view") -> MovesResult:
+    """Move the arm through ``poses`` (UR poses, base frame, m and rad) under the probe's monitor.
+
+    Each ``moveL`` (``approach.speed_mm_s`` / ``accel_mm_s2``) is asynchronous and watched every
+    ``safety.control_period_s`` by the very checks of a probe (:meth:`_Runner.tick`): stale F/T
+    or arm streams, the loop's overrun, the arm's safety mode, the TCP in the workspace box, the
+    time limit (``safety.max_duration_s`` per move), stop signals, and the force: nothing may touch
+    a tool moving through free space, so a change of the sensor's force by more than
+    ``safety.max_normal_force_n`` since the first sample aborts ``over_force`` (the tool's weight
+    turning with it changes it by at most twice its weight). At each pose, once at rest, the
+    monitor goes on ticking and ``dwell(k, t_at_rest_ns)`` is called every period until it
+    returns True (e.g. a camera frame taken after ``t_at_rest_ns`` has arrived; never blocking),
+    for at most ``dwell_timeout_s`` (abort ``timeout``). Any abort stops the arm at once
+    (``stopL``) with no back-off (the moves are in free space: moving on is the operator's call)
+    and is logged as a ``ProbeEvent`` of probe id ``move_id`` (:data:`MOVES_EVENT_ID`: not a probe's).
+    """
+    if not poses:
+        raise ValueError("run_moves: no pose")
+    for k, p in enumerate(poses):
+        if len(p) != 6 or not all(math.isfinite(float(v)) for v in p):
+            raise ValueError(f"run_moves: {what} {k}: expected 6 finite numbers (x, y, z, rx, ry, rz), got {p!r}")
+    clk = clock if clock is not None else arm.clock
+    arm.check_ready()
+    r = _Runner(arm, ft, config, Target(tuple(float(v) for v in poses[0][:3])), clk,  # type: ignore[arg-type]
+                RunOptions(log=log, probe_id=move_id, log_streams=False))
+    c = config.approach
+    reached: list[tuple[int, int]] = []
+    abort: AbortReason | None = None
+    signum: int | None = None
+    with contextlib.ExitStack() as stack:
+        stack.enter_context(signals.stop_signals())
+        r.ft_sub = stack.enter_context(ft.subscribe(maxsize=1_000_000))  # type: ignore[attr-defined]
+        r.arm_sub = stack.enter_context(arm.subscribe(maxsize=1_000_000))  # type: ignore[attr-defined]
+        r.t_start = clk.monotonic_ns()
+        r.last_state = arm.state()
+        try:
+            for k, pose in enumerate(poses):
+                r.deadline = clk.monotonic_ns() + int(config.safety.max_duration_s * 1e9)
+                r.enter(what, f"{what} {k} of {len(poses)}: TCP {[round(float(v), 4) for v in pose]}")
+                r.move_to(tuple(float(v) for v in pose), c.speed_mm_s, c.accel_mm_s2, f"{what} {k}")
+                t_rest = clk.monotonic_ns()
+                limit = t_rest + int(dwell_timeout_s * 1e9)
+                while dwell is not None and not dwell(k, t_rest):
+                    r.tick()
+                    if clk.monotonic_ns() > limit:
+                        raise _Abort("timeout", f"{what} {k}: nothing to take within {dwell_timeout_s:g} s at rest")
+                reached.append((t_rest, clk.monotonic_ns()))
+                r.event(what, "exit", f"{what} {k}")
+        except BaseException as e:
+            with signals.deferred(reraise=False):
+                r.safe_stop()
+                if isinstance(e, _Abort):
+                    kind, detail = e.kind, e.detail
+                elif isinstance(e, KeyboardInterrupt):
+                    sig = e.signum if isinstance(e, signals.StopSignal) else 2
+                    kind, detail, signum = "interrupted", signal.Signals(sig).name, sig
+                elif isinstance(e, Exception):
+                    kind, detail = "error", f"{type(e).__name__}: {e}"
+                else:
+                    raise
+                t = r.event(r.phase, "abort", f"{kind}: {detail}")
+                abort = AbortReason(kind, detail, r.phase, t, False)
+            late = signals.take_pending()
+            signum = signum if signum is not None else late
+    return MovesResult(tuple(reached), abort, tuple(r.events), signum)
 
 
 def _arrays(r: _Runner, window: tuple[int, int], tares: tuple[tuple[int, int], ...],
