@@ -41,7 +41,7 @@ import numpy as np
 from drivers.camera import pose_matrix
 
 __all__ = ["View", "generate_views", "load_views", "check_views", "format_views", "LookOutcome", "run_look",
-           "segmenter_identity", "ur_pose", "views_metadata"]
+           "segmenter_identity", "ur_pose", "views_metadata", "LabelsOnly"]
 
 log = logging.getLogger(__name__)
 
@@ -195,6 +195,18 @@ def segmenter_identity(spec: str, segmenter: Any) -> dict[str, str]:
             out[key] = str(path)
             out[f"{key}_sha256"] = hashlib.sha256(Path(path).read_bytes()).hexdigest()
     return out
+
+
+class LabelsOnly:
+    """A segmenter's argmax labels (uint8, 255 = none) in place of its probabilities: the map then
+    integrates exactly what ``/camera/labels`` logs, so replay rebuilds it from the log."""
+
+    def __init__(self, seg: Any) -> None:
+        self.seg = seg
+        self.classes = getattr(seg, "classes", ())
+
+    def predict_probs(self, rgb: np.ndarray, out_size: Any = None) -> np.ndarray | None:
+        return None if self.seg is None else self.seg.predict(rgb, out_size=out_size)
 
 
 @dataclass
@@ -457,7 +469,7 @@ def look_views_cmd(args: Any) -> int:
         stack.enter_context(cam)
         slog.add_device_info(cam.info.device, "camera")
         with StreamRecorder(slog, arm, ft, static=static):
-            outcome = run_look(arm, ft, cam, cfg, views, T_tc, seg, smap, slog=routine_log(slog),
+            outcome = run_look(arm, ft, cam, cfg, views, T_tc, LabelsOnly(seg), smap, slog=routine_log(slog),
                                class_names=table.names, settle_s=args.settle, latency_s=latency_s, clock=clock,
                                out=sys.stdout)
         if outcome.abort is not None:
@@ -467,7 +479,7 @@ def look_views_cmd(args: Any) -> int:
         w = FolderWriter(args.out, table.names, overwrite=args.overwrite)
         for f in outcome.map_frames:
             sem = f.semantics
-            if sem is not None and args.labels:
+            if sem is not None and np.ndim(sem) == 3:
                 sem = labels_from_probs(sem)
             w.add(f.color, f.depth, f.intrinsics, f.pose, sem)
         print(f"frames: {w.close()}")

@@ -91,6 +91,21 @@ def register(subparsers: Any) -> None:
     p.add_argument("--yes", action="store_true", help="do not ask for confirmation before moving")
     p.add_argument("--force", action="store_true",
                    help="hand measurements with failing quality flags to the estimator anyway")
+    s = p.add_argument_group("one session: look, plan, touch (feelit.look_touch)")
+    s.add_argument("--look", action="store_true",
+                   help="map the table first: move the arm through viewpoints (--views N or --views-file) with "
+                        "--camera, --calib and --segmenter, integrate the frames, save the map (--map-out)")
+    s.add_argument("--auto", type=int, default=None, metavar="K",
+                   help="let the planner choose K touches (the best by value of a touch, re-planned on the updated "
+                        "map after each) instead of --targets / --at")
+    s.add_argument("--camera", metavar="SPEC", help="with --look: realsense[:SERIAL], rsbag:FILE, folder:DIR or "
+                                                     "mock[:size=WxH] (with --mock)")
+    s.add_argument("--calib", metavar="camera.toml", help="with --look: from 'feelit calibrate-hand-eye'")
+    s.add_argument("--segmenter", default="none", metavar="SPEC",
+                   help="with --look: onnx:MODEL.onnx[,SIDECAR.toml], segnet or truth (mock camera only), or none")
+    from .look import add_view_arguments
+
+    add_view_arguments(p, prefix="probe")
     p.set_defaults(func=probe_cmd)
 
 
@@ -245,6 +260,12 @@ def probe_cmd(args: argparse.Namespace) -> int:
     from probe.session import RegionTracker, StatusLine, StatusPrinter, format_plan, run_session
     from probe.targets import check_targets, load_targets, parse_at
 
+    if args.look or args.auto is not None:
+        from .look_touch import look_touch_cmd
+
+        return look_touch_cmd(args)
+    if args.views is not None or args.views_file:
+        raise ValueError("--views / --views-file are the viewpoints of --look")
     # ---------------------------------------------------------------- checks without hardware
     if args.mock and args.ft:
         raise ValueError("--ft with --mock: the mock cell brings its own sensor (drop --ft, or drop --mock to "
@@ -391,7 +412,8 @@ def probe_cmd(args: argparse.Namespace) -> int:
     return 0
 
 
-def _record_streams(raw_log: Any, slog: Any, arm: Any, ft: Any, cfg: Any, clock: Any) -> Any:
+def _record_streams(raw_log: Any, slog: Any, arm: Any, ft: Any, cfg: Any, clock: Any,
+                    camera_in_tool: Any = None) -> Any:
     """Log the arm and F/T streams (through ``slog``, e.g. the live filter) for the rest of the
     session, transit and answers too, and the transform tree; the recorder stops when ``raw_log``
     closes, before its last write.  Returns the log the probe routine gets (its own stream logging
@@ -399,7 +421,7 @@ def _record_streams(raw_log: Any, slog: Any, arm: Any, ft: Any, cfg: Any, clock:
     from .session_log import StreamRecorder, routine_log, static_transforms
 
     static = static_transforms(clock.monotonic_ns(), sensor_rotvec_rad=cfg.tool.sensor_rotvec_rad,
-                               sensor_frame=cfg.tool.sensor_frame)
+                               sensor_frame=cfg.tool.sensor_frame, camera_in_tool=camera_in_tool)
     raw_log.add_close_hook(StreamRecorder(slog, arm, ft, static=static).start().stop)
     return routine_log(slog)
 
