@@ -187,21 +187,6 @@ def choose_targets(report: Any, n: int, threshold: float) -> list[int]:
     return [i for _, i in scores[:n]]
 
 
-def plan_next(smap: Any, cfg: Any, threshold: float, region: Any, index: int) -> tuple[Any, Any]:
-    """The planner's best touch now: ``(probe.config.Target, estimator.map.plan.Candidate)``, or
-    ``(None, None)`` when no candidate is valid."""
-    from estimator.map.plan import plan_touches
-    from probe.config import Target
-
-    from .regions import plan_config, target_validator
-
-    plan = plan_touches(smap, threshold, region=region, config=plan_config(cfg), valid=target_validator(cfg))
-    if not plan.candidates:
-        return None, None
-    best = plan.candidates[0]
-    return Target(best.point_m, best.normal, region_id=f"plan{index}"), best
-
-
 def run_demo(opts: DemoOptions, out: TextIO | None = None) -> dict[str, Any]:
     """Run the demo; print the report to ``out``; return a summary (paths, accuracies, per patch)."""
     from drivers import open_ft
@@ -213,6 +198,7 @@ def run_demo(opts: DemoOptions, out: TextIO | None = None) -> dict[str, Any]:
     from probe.answer import table_metadata, vision_metadata
     from probe.config import ProbeConfig, Target
     from probe.filtering import FilteredWrenchLog
+    from probe.plan import plan_next
     from probe.session import RegionTracker, SessionOutcome, StatusPrinter, run_session
 
     from mock_hw.rig import MockRig, RigConfig

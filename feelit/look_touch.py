@@ -10,7 +10,7 @@ Why these flags of ``feelit probe`` rather than a command of its own: the sessio
 session (the same checks before anything connects, the same plan, confirmation, stop signals,
 session log, map saving and exit codes), and the two additions are independent: ``--look`` maps
 the table first (the arm moves the camera through viewpoints: :mod:`feelit.look_session`),
-``--auto K`` lets the planner choose the targets (:func:`feelit.demo.plan_next`, what
+``--auto K`` lets the planner choose the targets (:func:`probe.plan.plan_next`, what
 ``feelit plan`` ranks), re-planned on the updated map after each touch. ``--auto K`` alone plans
 on a saved map (``--map``); ``--look`` alone probes ``--targets`` / ``--at`` on the new map.
 
@@ -39,24 +39,9 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["look_touch_cmd", "LOOK_FRAME_PREFIX", "frame_metadata"]
+__all__ = ["look_touch_cmd"]
 
 log = logging.getLogger(__name__)
-
-#: session-log metadata record per integrated frame: ``feelit.look.frame.<k>``
-LOOK_FRAME_PREFIX = "feelit.look.frame."
-
-
-def frame_metadata(k: int, camera_frame: Any, map_frame: Any) -> dict[str, str]:
-    """The exact inputs of frame ``k``'s integration besides its images: the camera-to-base pose
-    (16 float64 in ``repr``, which round-trips bit for bit; ``/tf`` carries a quaternion), the
-    intrinsics, and the frame's sequence number and stamps (to find its images in the log)."""
-    stamp = camera_frame.device_ns if camera_frame.device_ns else camera_frame.host_ns
-    return {"index": str(k), "name": str(map_frame.name), "seq": str(camera_frame.seq), "stamp_ns": str(stamp),
-            "host_ns": str(camera_frame.host_ns),
-            "pose": json.dumps([float(v) for v in np.asarray(map_frame.pose, dtype=np.float64).reshape(-1)]),
-            "intrinsics": json.dumps([float(v) for v in np.asarray(map_frame.intrinsics, np.float64).reshape(-1)])}
-
 
 def look_touch_cmd(args: argparse.Namespace) -> int:
     """The handler of ``feelit probe --look`` / ``--auto K`` (see the module docstring)."""
@@ -73,7 +58,8 @@ def look_touch_cmd(args: argparse.Namespace) -> int:
     from probe.signals import StopSignal, stop_signals
     from probe.targets import check_targets, load_targets, parse_at
 
-    from .demo import plan_next
+    from probe.plan import plan_next
+    from probe.replay.map_rebuild import LOOK_FRAME_PREFIX, MAP_SUMMARY, frame_metadata, map_summary
     from .look import _segmenter, open_any_camera
     from .look_session import (LabelsOnly, confirm, demo_scene, format_views, mock_camera_on, run_look, save_map,
                                segmenter_identity, ur_pose, views_for, views_metadata)
@@ -230,6 +216,7 @@ def look_touch_cmd(args: argparse.Namespace) -> int:
                                 class_names=table.names, settle_s=args.settle, clock=clock, out=sys.stdout)
                 for k, (f, mf) in enumerate(zip(look.camera_frames, look.map_frames)):
                     raw_log.add_metadata(f"{LOOK_FRAME_PREFIX}{k}", frame_metadata(k, f, mf))
+                raw_log.add_metadata(MAP_SUMMARY, map_summary(smap))
                 if look.map_frames:
                     save_map(smap, map_out, record)
                 print(f"look: {len(look.map_frames)} of {len(views)} frames integrated, "

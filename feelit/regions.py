@@ -1,11 +1,13 @@
 """What ``feelit probe``, ``feelit plan`` and ``feelit demo`` share about touch regions and plans: the
 ``--region-*`` flags (how a touch's region is cut from the map, :class:`estimator.map.select.RegionConfig`;
-the defaults here are its defaults), the planner's settings from a probe config, and the probe config's
-target check as the planner's ``valid``."""
+the defaults here are its defaults); the planner's settings from a probe config and the probe config's
+target check as the planner's ``valid`` live in :mod:`probe.plan` (replay recomputes plans with them)."""
 from __future__ import annotations
 
 import argparse
-from typing import Any, Sequence
+from typing import Any
+
+from probe.plan import plan_config, target_validator  # noqa: F401  (re-exported: feelit plan, bench_plan)
 
 __all__ = ["add_region_arguments", "region_config", "plan_config", "target_validator"]
 
@@ -46,28 +48,3 @@ def region_config(args: argparse.Namespace) -> Any:
                             min_voxels=args.region_min_voxels)
     except ValueError as e:
         raise ValueError(f"--region-*: {e}") from None
-
-
-def plan_config(cfg: Any, **kw: Any) -> Any:
-    """A :class:`~estimator.map.plan.PlanConfig` whose drag is the probe config's (direction projected on a
-    +z surface, times its length)."""
-    import numpy as np
-
-    from estimator.map.plan import PlanConfig
-    from probe.config import Target
-
-    _, t1, _ = cfg.frame(Target((0.0, 0.0, 0.0)))
-    drag = np.asarray(t1, dtype=np.float64) * cfg.drag.length_mm * 1e-3
-    return PlanConfig(drag_m=tuple(float(v) for v in drag), **kw)
-
-
-def target_validator(cfg: Any) -> Any:
-    """``valid(point_m, normal)`` by the probe config: True when ``cfg.validate`` accepts the target
-    (workspace box, reach, geometry), else a ``ValueError`` from it."""
-    from probe.config import Target
-
-    def valid(point: Sequence[float], normal: Sequence[float]) -> bool:
-        cfg.validate(Target(tuple(point), tuple(normal)))  # type: ignore[arg-type]
-        return True
-
-    return valid

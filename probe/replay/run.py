@@ -10,7 +10,7 @@ import logging
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 
-from . import beliefs, map_touches, probe_results, wrench_filter
+from . import beliefs, map_rebuild, map_touches, probe_results, wrench_filter
 from .base import OverrideError, Recomputer, ReplayReport
 
 __all__ = ["RECOMPUTERS", "run_replay"]
@@ -24,6 +24,7 @@ RECOMPUTERS: tuple[Recomputer, ...] = (
     probe_results.FRICTION_RECOMPUTER,  # every probe's per-sample /probe/friction trace
     beliefs.RECOMPUTER,  # the estimator's answers for the touched regions
     map_touches.RECOMPUTER,  # the map's touched-voxel beliefs after each touch
+    map_rebuild.RECOMPUTER,  # the map rebuilt from the logged frames, its touches and plans again
     probe_results.TRACES,  # plots only: per-probe Fn/Ft/mu traces, phases shaded
 )
 

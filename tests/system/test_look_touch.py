@@ -58,6 +58,42 @@ def test_look_plan_touch_in_one_session(tmp_path, calib, capsys, ur_host):
     assert float(res["expected_wrong_after"]) < float(res["expected_wrong_before"])
     (tgt,) = json.loads(res["targets"])
     assert tgt["region_id"] == "plan0"
+    _replay_rebuilds_the_map(log, capsys)
+
+
+def _replay_rebuilds_the_map(log, capsys):
+    """`feelit replay --check`: the map rebuilt from the logged frames and exact poses has the live
+    map's surface voxels and label counts (sha256), the planner chooses the same target on it, and the
+    touch applied to it again gives the logged touched-voxel cloud byte for byte. A pose moved by 1 mm
+    is caught (on such a map 0.1 mm changed the counts of a few voxels, 1 um none: docs/readme/look.md)."""
+    from logs import open_log
+    from probe.replay.map_rebuild import recompute_map_rebuild
+
+    assert main(["-v", "replay", "--check", "--no-progress", str(log)]) == 0
+    out = capsys.readouterr().out
+    rows = {ln.split("  ")[0]: ln for ln in out.splitlines()}
+    assert "yes" in rows["map from 3 frames"] and "bit-equal (sha256)" in rows["map from 3 frames"]
+    assert "yes" in rows["plan 0"] and "byte-equal" in rows["rebuilt map touch plan0 (probe 0)"]
+
+    class Nudged:
+        """The log with frame 0's camera x moved by 1 mm."""
+
+        def __init__(self, r):
+            self.r = r
+
+        def metadata(self):
+            md = {k: dict(v) for k, v in self.r.metadata().items()}
+            pose = json.loads(md["feelit.look.frame.0"]["pose"])
+            pose[3] += 1e-3
+            md["feelit.look.frame.0"]["pose"] = json.dumps(pose)
+            return md
+
+        def __getattr__(self, name):
+            return getattr(self.r, name)
+
+    with open_log(log) as r:
+        rows = {c.name: c for c in recompute_map_rebuild(Nudged(r), {})}
+    assert not rows["map from 3 frames"].equal and "differs" in rows["map from 3 frames"].detail
 
 
 def test_session_dry_run_and_bad_input(tmp_path, calib, capsys):
