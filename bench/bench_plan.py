@@ -3,11 +3,14 @@ cost of a plan.
 
 1. The demo's scene (``feelit demo``: seeds 0-4, 10 views at 320x240, the SegNet stand-in that
    mislabels some patches, the calibrated vision model fitted on held-out renders), mapped once per
-   seed; then K = 3 and 6 touches chosen by
+   seed; then K = 3, 6 and 9 touches chosen by
 
    * ``planner``: :func:`estimator.map.plan.plan_touches` (what ``feelit plan`` and the demo run),
      re-planned after each touch; the region is the map's segment at the target
      (:meth:`SemanticMap.select_segment`, default :class:`RegionConfig`);
+   * ``planner cw=W`` (``--class-weights W,...``): the same planner valuing class information
+     too: ``W`` voxels of gain per nat of expected class-entropy reduction
+     (``PlanConfig.class_weight``, :func:`estimator.plan.touch_value`);
    * ``random``: a uniformly random target among the planner's valid candidates (reachable,
      tool-facing, the drag on one segment), the same region rule;
    * ``ground truth``: the demo's former heuristic, which knows where the patches are: the
@@ -32,6 +35,7 @@ measured on a shared machine; say so when quoting them.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import time
 from typing import Any
 
@@ -90,8 +94,12 @@ def measure(scene: Any, table: Any, point: Any, sd: float, rng: np.random.Genera
     return float(np.clip(mu + sd * rng.normal(), lo, hi))
 
 
+def strategies(class_weights: tuple[float, ...]) -> tuple[str, ...]:
+    return ("planner", *(f"planner cw={w:g}" for w in class_weights), "random", "ground truth")
+
+
 def run_seed(seed: int, ks: tuple[int, ...], views: int, size: tuple[int, int], sd: float,
-             threshold: float) -> dict[str, list[tuple[float, float, float]]]:
+             threshold: float, class_weights: tuple[float, ...] = ()) -> dict[str, list[tuple[float, float, float]]]:
     """Scores per strategy: [vision alone, after ks[0] touches, after ks[1] ...]."""
     from estimator.map.plan import PlanConfig, plan_touches
     from estimator.map.select import RegionConfig
@@ -109,16 +117,20 @@ def run_seed(seed: int, ks: tuple[int, ...], views: int, size: tuple[int, int], 
     base = scores(scene, smap, threshold)
     out: dict[str, list[tuple[float, float, float]]] = {}
     kmax = max(ks)
-    for strat in STRATEGIES:
-        rng = np.random.default_rng([seed, STRATEGIES.index(strat)])
+    names = strategies(class_weights)
+    for strat in names:
+        # the same measurement noise stream for every planner variant and the base strategies
+        rng = np.random.default_rng([seed, STRATEGIES.index(strat) if strat in STRATEGIES else 0])
+        cw = float(strat.split("cw=")[1]) if "cw=" in strat else 0.0
         m = fork(smap)
         row = [base]
         if strat == "ground truth":
             ev = evaluate_map(scene, m, threshold)
             picks = choose_targets(ev, kmax, threshold)
         for j in range(kmax):
-            if strat == "planner":
-                plan = plan_touches(m, threshold, region=rc, config=pc, valid=valid)
+            if strat.startswith("planner"):
+                plan = plan_touches(m, threshold, region=rc, config=dataclasses.replace(pc, class_weight=cw),
+                                    valid=valid)
                 if not plan.candidates:
                     break
                 point, region = plan.candidates[0].point_m, plan.candidates[0].region
@@ -184,31 +196,43 @@ def main() -> None:
     ap.add_argument("--seeds", type=int, default=5, help="demo scene seeds 0..N-1 [5]")
     ap.add_argument("--probe-sd", type=float, default=0.01, help="simulated measurement noise sd [0.01]")
     ap.add_argument("--threshold", type=float, default=0.25)
+    ap.add_argument("--class-weights", default="", metavar="W,...",
+                    help="also run the planner valuing class information with these weights (voxels per nat)")
+    ap.add_argument("--no-cost", action="store_true", help="skip the plan-cost measurement")
     args = ap.parse_args()
-    ks = (3, 6)
+    try:
+        cws = tuple(float(w) for w in args.class_weights.split(",") if w.strip())
+    except ValueError:
+        raise SystemExit(f"--class-weights {args.class_weights!r}: expected numbers, e.g. 0.5,1") from None
+    names = strategies(cws)
+    ks = (3, 6, 9)
     seeds = range(1) if args.quick else range(args.seeds)
     views, size = ((5, (160, 120)) if args.quick else (10, (320, 240)))
-    rows: dict[str, list[list[tuple[float, float, float]]]] = {s: [] for s in STRATEGIES}
+    rows: dict[str, list[list[tuple[float, float, float]]]] = {s: [] for s in names}
     t0 = time.perf_counter()
     for seed in seeds:
-        res = run_seed(seed, ks, views, size, args.probe_sd, args.threshold)
-        for s in STRATEGIES:
+        res = run_seed(seed, ks, views, size, args.probe_sd, args.threshold, cws)
+        for s in names:
             rows[s].append(res[s])
     print(f"demo scene, seeds {list(seeds)}, {views} views at {size[0]}x{size[1]}, simulated touches "
           f"(true mu + N(0, {args.probe_sd:g}^2)); means over seeds ({time.perf_counter() - t0:.0f} s):")
     head = ["vision"] + [f"K={k}" for k in ks]
-    print(f"{'strategy':<14}" + "".join(f"{'class acc ' + h:>17}" for h in head)
+    w = max(14, max(len(s) for s in names) + 1)
+    print(f"{'strategy':<{w}}" + "".join(f"{'class acc ' + h:>17}" for h in head)
           + "".join(f"{'|E-mu| ' + h:>15}" for h in head) + "".join(f"{'decision ' + h:>16}" for h in head))
-    for s in STRATEGIES:
+    for s in names:
         a = np.array(rows[s])  # (seeds, 1 + len(ks), 3)
         mean = a.mean(axis=0)
-        print(f"{s:<14}" + "".join(f"{mean[i, 0]:17.3f}" for i in range(len(head)))
+        print(f"{s:<{w}}" + "".join(f"{mean[i, 0]:17.3f}" for i in range(len(head)))
               + "".join(f"{mean[i, 1]:15.4f}" for i in range(len(head)))
               + "".join(f"{mean[i, 2]:16.3f}" for i in range(len(head))))
-    for s in ("planner", "random"):
+    k6 = 1 + ks.index(6)
+    for s in names[:-1]:
         a, g = np.array(rows[s]), np.array(rows["ground truth"])
-        print(f"{s} - ground truth at K=6: class accuracy {100 * (a[:, 2, 0] - g[:, 2, 0]).mean():+.1f} pp, "
-              f"decision accuracy {100 * (a[:, 2, 2] - g[:, 2, 2]).mean():+.1f} pp")
+        print(f"{s} - ground truth at K=6: class accuracy {100 * (a[:, k6, 0] - g[:, k6, 0]).mean():+.1f} pp, "
+              f"decision accuracy {100 * (a[:, k6, 2] - g[:, k6, 2]).mean():+.1f} pp")
+    if args.no_cost:
+        return
     n, t = plan_cost(args.quick, 2 if args.quick else 3)
     print(f"plan over a {n:,}-voxel map: {t:.2f} s (median; segments, normals, 48 candidates valued)")
 

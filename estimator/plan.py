@@ -23,6 +23,12 @@ renormalised per region so that the truncated tails do not count). Everything is
 ``RegionBelief.touch`` over (nodes x listed voxels) and ``np.bincount`` sums per region: no
 Python loop over voxels or regions.
 
+Optionally (``class_weight`` > 0) a touch is also valued for what it tells about the class:
+the expected reduction of the regions' class entropy ``H_v = -sum_c p_vc ln p_vc`` (nats per
+voxel), integrated the same way, times ``class_weight`` (voxels per nat) is added to the gain.
+The decision term stays the main one; the class term breaks ties toward touches that settle a
+region's material (which the decision alone ignores once ``E[psi]`` is far from ``T``).
+
 The gain is in voxels (expected number of wrong decisions removed). It may be slightly
 negative: the rule ``E[psi] < T`` is not the Bayes rule for this 0-1 loss (that is
 ``P(psi < T) > 1/2``), so a touch can move a voxel's mean across ``T`` while its probability
@@ -35,7 +41,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["decision_error", "psi_nodes", "TouchValue", "touch_value"]
+__all__ = ["decision_error", "class_entropy", "psi_nodes", "TouchValue", "touch_value"]
 
 
 def decision_error(prob_below: Any, mean: Any, threshold: float) -> np.ndarray:
@@ -44,6 +50,14 @@ def decision_error(prob_below: Any, mean: Any, threshold: float) -> np.ndarray:
     Arrays broadcast; ``prob_below`` in [0, 1], ``mean`` in the property's unit."""
     p = np.asarray(prob_below, dtype=np.float64)
     return np.where(np.asarray(mean, dtype=np.float64) < threshold, 1.0 - p, p)
+
+
+def class_entropy(class_probs: Any) -> np.ndarray:
+    """Shannon entropy (nats) of each row of class probabilities ``(..., k)`` (0 ln 0 = 0)."""
+    p = np.asarray(class_probs, dtype=np.float64)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = np.where(p > 0, p * np.log(p), 0.0)
+    return -t.sum(axis=-1)
 
 
 def psi_nodes(table: Any, n: int = 48, width_sd: float = 5.0) -> tuple[np.ndarray, np.ndarray]:
@@ -74,25 +88,32 @@ class TouchValue:
     """Per candidate region (arrays of shape (R,), in voxels): ``err_now`` the expected number of wrong
     decisions over the region now, ``err_after`` after one touch (expected over the measurement),
     ``gain = err_now - err_after``; ``n_voxels`` the voxels the region stands for (sum of weights);
-    ``psi_mean`` the mean of the region's predictive of the measurement."""
+    ``psi_mean`` the mean of the region's predictive of the measurement; ``class_gain`` the expected
+    reduction of the region's class entropy (voxel-nats; zeros unless ``class_weight`` > 0), of which
+    ``gain`` holds ``class_weight`` times."""
 
     gain: np.ndarray
     err_now: np.ndarray
     err_after: np.ndarray
     n_voxels: np.ndarray
     psi_mean: np.ndarray
+    class_gain: np.ndarray | None = None
 
 
 def touch_value(belief: Any, group: Any, threshold: float, n_groups: int, weight: Any = None, *,
-                nodes: tuple[np.ndarray, np.ndarray] | None = None) -> TouchValue:
+                nodes: tuple[np.ndarray, np.ndarray] | None = None, class_weight: float = 0.0) -> TouchValue:
     """The value of one touch for each of ``n_groups`` candidate regions (module docstring).
 
     ``belief``: a ``RegionBelief`` of batch shape (S,): the listed voxels of all candidates,
     concatenated; ``group`` (S,) int: the candidate each listed voxel belongs to (0 ..
     n_groups-1; a voxel in two candidates is listed twice); ``weight`` (S,): map voxels each
     listed voxel stands for (default 1); ``nodes``: ``(x, w)`` from :func:`psi_nodes` (default
-    48 over the belief's table). Cost: one touch of S x len(x) beliefs.
+    48 over the belief's table); ``class_weight`` (voxels per nat, >= 0): the weight of the expected
+    class-entropy reduction in the gain (0: the decision alone). Cost: one touch of S x len(x) beliefs.
     """
+    cw = float(class_weight)
+    if not (np.isfinite(cw) and cw >= 0):
+        raise ValueError(f"class_weight must be a finite number >= 0, got {class_weight!r}")
     g = np.asarray(group, dtype=np.int64).reshape(-1)
     s = len(belief)
     if g.shape != (s,):
@@ -112,7 +133,7 @@ def touch_value(belief: Any, group: Any, threshold: float, n_groups: int, weight
     n_vox = np.bincount(g, weights=w, minlength=r)
     if s == 0:
         z = np.zeros(r)
-        return TouchValue(z, z, z.copy(), n_vox, np.full(r, np.nan))
+        return TouchValue(z, z, z.copy(), n_vox, np.full(r, np.nan), z.copy())
     # every listed voxel touched with every node: batch (n_x * s,), node-major
     tiled = belief[np.tile(np.arange(s), n_x)]
     after = tiled.touch(np.repeat(x, s))
@@ -126,5 +147,11 @@ def touch_value(belief: Any, group: Any, threshold: float, n_groups: int, weight
     err_sum = np.bincount(cell, weights=(err_after_v * w).reshape(-1), minlength=n_x * r).reshape(n_x, r)
     err_after = np.where(tot > 0, np.sum(q * err_sum, axis=0), err_now)
     psi_mean = np.where(tot > 0, q.T @ x, np.nan)
-    return TouchValue(gain=err_now - err_after, err_now=err_now, err_after=err_after, n_voxels=n_vox,
-                      psi_mean=psi_mean)
+    class_gain = np.zeros(r)
+    if cw > 0:
+        ent_now = np.bincount(g, weights=w * class_entropy(belief.class_probs()), minlength=r)
+        ent_v = class_entropy(after.class_probs()).reshape(n_x, s)
+        ent_sum = np.bincount(cell, weights=(ent_v * w).reshape(-1), minlength=n_x * r).reshape(n_x, r)
+        class_gain = np.where(tot > 0, ent_now - np.sum(q * ent_sum, axis=0), 0.0)
+    return TouchValue(gain=err_now - err_after + cw * class_gain, err_now=err_now, err_after=err_after,
+                      n_voxels=n_vox, psi_mean=psi_mean, class_gain=class_gain)

@@ -333,10 +333,9 @@ def add_view_arguments(p: argparse.ArgumentParser, *, prefix: str = "") -> None:
     if not prefix:
         g.add_argument("--ft", metavar="SPEC", help="the force-torque sensor the safety monitor watches while the arm "
                                                      "moves (a real arm; the mock cell brings its own)")
-        g.add_argument("--config", metavar="FILE", help="probe config TOML (speeds, workspace box, safety limits)")
-        g.add_argument("--workspace", metavar="X0,Y0,Z0,X1,Y1,Z1", help="the box the TCP must stay in (base frame, m)")
-        g.add_argument("--set", dest="overrides", action="append", default=[], metavar="SECTION.KEY=VALUE",
-                       help="override a probe config value (repeatable)")
+        from .regions import add_config_arguments
+
+        add_config_arguments(g, "speeds, workspace box, safety limits")
         g.add_argument("--mock-speed", type=float, default=2.0, metavar="X",
                        help="with --robot mock: simulated seconds per real second [2]")
         g.add_argument("--dry-run", action="store_true", help="print the views (workspace-checked); move nothing")

@@ -28,6 +28,7 @@ integrated into the map.
 """
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 import logging
@@ -377,6 +378,8 @@ def look_views_cmd(args: Any) -> int:
     from logs import SessionLog
     from perception.calib_file import read_calibration
     from perception.segment import labels_from_probs, parse_segmenter_spec
+    from probe.answer import table_metadata
+    from probe.replay.map_rebuild import LOOK_FRAME_PREFIX, MAP_SUMMARY, frame_metadata, map_summary
 
     from .look import _segmenter, _seed, open_any_camera
     from .probe_cmd import _check_log_dir, config_from_args, format_relaxed, hardware
@@ -442,10 +445,13 @@ def look_views_cmd(args: Any) -> int:
             "camera_calibration": {"file": str(args.calib),
                                    "T_tool_camera": " ".join(f"{v:.9g}" for v in np.asarray(T_tc).reshape(-1))},
             "probe_config": {"json": cfg.to_json()},
-            "mock_relaxation": {k: repr(v) for k, v in relaxed.items()} or {"none": ""}}
+            "mock_relaxation": {k: repr(v) for k, v in relaxed.items()} or {"none": ""},
+            "material_table": table_metadata(table)}
     if record is not None:
         meta["mock_scene"] = {"cell": json.dumps(record)}
     smap = SemanticMap(table) if args.map_out else None
+    if smap is not None:
+        meta["map_config"] = {"json": json.dumps(dataclasses.asdict(smap.config))}
     with contextlib.ExitStack() as stack:
         arm, ft, clock, rig = stack.enter_context(hardware(
             mock=mock, robot=host, ft_spec=args.ft,
@@ -472,6 +478,10 @@ def look_views_cmd(args: Any) -> int:
             outcome = run_look(arm, ft, cam, cfg, views, T_tc, LabelsOnly(seg), smap, slog=routine_log(slog),
                                class_names=table.names, settle_s=args.settle, latency_s=latency_s, clock=clock,
                                out=sys.stdout)
+        for k, (f, mf) in enumerate(zip(outcome.camera_frames, outcome.map_frames)):
+            slog.add_metadata(f"{LOOK_FRAME_PREFIX}{k}", frame_metadata(k, f, mf))
+        if smap is not None:
+            slog.add_metadata(MAP_SUMMARY, map_summary(smap))  # what `feelit replay` rebuilds from the frames
         if outcome.abort is not None:
             slog.add_metadata("feelit.session_end", {"reason": f"{outcome.abort.kind}: {outcome.abort.detail}"})
     n = len(outcome.map_frames)

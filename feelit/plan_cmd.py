@@ -20,7 +20,7 @@ import math
 from pathlib import Path
 from typing import Any, Sequence
 
-from .regions import add_region_arguments, plan_config, region_config, target_validator
+from .regions import add_config_arguments, add_region_arguments, plan_config, region_config, target_validator
 
 __all__ = ["register", "plan_cmd", "write_targets", "format_candidates"]
 
@@ -37,10 +37,7 @@ def register(subparsers: Any) -> None:
     p.add_argument("--out", metavar="FILE.toml", help="write the best K as a targets file")
     p.add_argument("--overwrite", action="store_true", help="replace an existing --out file")
     p.add_argument("--table", default="friction", help="material table: friction, or a TOML file [friction]")
-    p.add_argument("--config", metavar="FILE", help="probe config TOML (workspace, drag) [the shipped defaults]")
-    p.add_argument("--workspace", metavar="X0,Y0,Z0,X1,Y1,Z1", help="the box the TCP must stay in (base frame, m)")
-    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="SECTION.KEY=VALUE",
-                   help="override a probe config value (repeatable)")
+    add_config_arguments(p)
     p.add_argument("--max-tilt-deg", type=float, default=10.0, metavar="DEG",
                    help="a target's surface normal within DEG of +z (the probe presses down) [10]")
     p.add_argument("--spacing", type=float, default=0.05, metavar="M", help="candidate spacing on a segment (m) [0.05]")

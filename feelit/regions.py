@@ -9,7 +9,15 @@ from typing import Any
 
 from probe.plan import plan_config, target_validator  # noqa: F401  (re-exported: feelit plan, bench_plan)
 
-__all__ = ["add_region_arguments", "region_config", "plan_config", "target_validator"]
+__all__ = ["add_region_arguments", "add_config_arguments", "region_config", "plan_config", "target_validator"]
+
+
+def add_config_arguments(p: Any, what: str = "workspace, drag") -> None:
+    """``--config``, ``--workspace`` and ``--set``: the probe config of ``feelit plan`` and ``feelit look``."""
+    p.add_argument("--config", metavar="FILE", help=f"probe config TOML ({what}) [the shipped defaults]")
+    p.add_argument("--workspace", metavar="X0,Y0,Z0,X1,Y1,Z1", help="the box the TCP must stay in (base frame, m)")
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="SECTION.KEY=VALUE",
+                   help="override a probe config value (repeatable)")
 
 
 def _off_or_float(text: str) -> float | None:

@@ -55,6 +55,51 @@ __all__ = ["Patch", "WorldConfig", "ContactWorld"]
 _DOWN_ROTVEC = (math.pi, 0.0, 0.0)  # tool z axis pointing down at the surface
 
 
+# ---------------------------------------------------------------------- unit quaternions (x, y, z, w)
+# Plain-float arithmetic: the world turns the tool every 1 ms sub-step while a moveL rotates it, and
+# scipy's Rotation costs tens of microseconds a call there (the mock controller's whole budget).
+Quat = tuple[float, float, float, float]
+
+
+def _q_from_rotvec(rv: Sequence[float]) -> Quat:
+    x, y, z = float(rv[0]), float(rv[1]), float(rv[2])
+    a = math.sqrt(x * x + y * y + z * z)
+    # sin(a/2)/a by its series below 1e-6 rad (exact to double precision there)
+    k = 0.5 - a * a / 48.0 if a < 1e-6 else math.sin(0.5 * a) / a
+    return (x * k, y * k, z * k, math.cos(0.5 * a))
+
+
+def _q_mul(a: Quat, b: Quat) -> Quat:
+    ax, ay, az, aw = a
+    bx, by, bz, bw = b
+    return (aw * bx + ax * bw + ay * bz - az * by, aw * by - ax * bz + ay * bw + az * bx,
+            aw * bz + ax * by - ay * bx + az * bw, aw * bw - ax * bx - ay * by - az * bz)
+
+
+def _q_conj(q: Quat) -> Quat:
+    return (-q[0], -q[1], -q[2], q[3])
+
+
+def _q_to_rotvec(q: Quat) -> np.ndarray:
+    """The rotation vector of ``q`` with angle in [0, pi] (as scipy's ``as_rotvec``)."""
+    x, y, z, w = q
+    if w < 0:
+        x, y, z, w = -x, -y, -z, -w
+    s = math.sqrt(x * x + y * y + z * z)
+    a = 2.0 * math.atan2(s, w)
+    k = 2.0 + a * a / 12.0 if s < 1e-6 else a / s  # a / sin(a/2) by its series near 0
+    return np.array([x * k, y * k, z * k])
+
+
+def _q_to_matrix(q: Quat) -> np.ndarray:
+    x, y, z, w = q
+    n = x * x + y * y + z * z + w * w
+    x, y, z, w = (v / math.sqrt(n) for v in (x, y, z, w))
+    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+                     [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+                     [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
+
+
 @dataclass(frozen=True)
 class Patch:
     """A rectangular material patch on the surface (base frame, metres)."""
@@ -155,7 +200,7 @@ class WorldConfig:
 class _Motion:
     kind: str = "idle"  # idle | move | speed | stop | until_contact
     target: np.ndarray | None = None  # move: pose (6,)
-    target_rot: Rotation | None = None
+    target_rot: Quat | None = None
     speed: float = 0.0
     accel: float = 0.0
     twist: np.ndarray = field(default_factory=lambda: np.zeros(6))
@@ -176,8 +221,8 @@ class ContactWorld:
         self._t0_ns = int(start_ns)
         p = np.array(cfg.initial_pose, dtype=float)
         self._pos = p[:3].copy()
-        self._rot = Rotation.from_rotvec(p[3:])
-        self._R = self._rot.as_matrix()
+        self._rot: Quat = _q_from_rotvec(p[3:])
+        self._R = _q_to_matrix(self._rot)
         self._rotvec = p[3:].copy()
         self._v = np.zeros(6)
         self._motion = _Motion()
@@ -241,7 +286,7 @@ class ContactWorld:
             if self._pstop:
                 return False
             sp, ac = self._clip_speed(speed_m_s), self._clip_accel(accel_m_s2)
-            self._motion = _Motion("move", target=target, target_rot=Rotation.from_rotvec(target[3:]),
+            self._motion = _Motion("move", target=target, target_rot=_q_from_rotvec(target[3:]),
                                    speed=sp, accel=ac, start_dist=float(np.linalg.norm(target[:3] - self._pos)))
             return True
 
@@ -480,7 +525,7 @@ class ContactWorld:
             if m.rot_done or np.array_equal(m.target[3:], self._rotvec):
                 r_err, ang_d = None, 0.0  # the usual case: orientation already right
             else:
-                r_err = (m.target_rot * self._rot.inv()).as_rotvec()
+                r_err = _q_to_rotvec(_q_mul(m.target_rot, _q_conj(self._rot)))
                 ang_d = float(np.linalg.norm(r_err))
                 if ang_d <= 1e-9:
                     # arrived (to rounding): snap once, so the rest of the move does no rotation
@@ -516,10 +561,10 @@ class ContactWorld:
         # idle: hold position
         return np.zeros(6)
 
-    def _set_rot(self, rot: Rotation) -> None:
+    def _set_rot(self, rot: Quat) -> None:
         self._rot = rot
-        self._R = rot.as_matrix()
-        self._rotvec = rot.as_rotvec()
+        self._R = _q_to_matrix(rot)
+        self._rotvec = _q_to_rotvec(rot)
 
     def _step(self, dt: float) -> None:
         cfg = self.config
@@ -538,7 +583,7 @@ class ContactWorld:
             self._v = v
             self._pos = self._pos + v[:3] * dt
             if v[3:].any():
-                self._set_rot(Rotation.from_rotvec(v[3:] * dt) * self._rot)
+                self._set_rot(_q_mul(_q_from_rotvec(v[3:] * dt), self._rot))
         self._update_contact()
         f_mag = math.sqrt(float(self._f_contact @ self._f_contact))
         if f_mag > cfg.protective_stop_force_n and not self._pstop:

@@ -46,7 +46,9 @@ class PlanConfig:
     target point (base frame; the probe config's direction times its length); ``max_candidates``:
     candidates valued (by the highest bound first), at most ``per_segment`` on one segment;
     ``max_listed_voxels``: voxels listed per
-    region; ``n_nodes``: quadrature nodes of the measurement (:func:`estimator.plan.psi_nodes`).
+    region; ``n_nodes``: quadrature nodes of the measurement (:func:`estimator.plan.psi_nodes`);
+    ``class_weight``: voxels of gain per nat of expected class-entropy reduction
+    (:func:`estimator.plan.touch_value`; 0: the decision alone).
     """
 
     max_tilt_deg: float = 10.0
@@ -57,8 +59,12 @@ class PlanConfig:
     per_segment: int = 4
     max_listed_voxels: int = 192
     n_nodes: int = 48
+    class_weight: float = 0.0
 
     def __post_init__(self) -> None:
+        cw = float(self.class_weight)
+        if not (math.isfinite(cw) and cw >= 0):
+            raise ValueError(f"plan class_weight must be a finite number >= 0, got {self.class_weight!r}")
         for name in ("max_tilt_deg", "spacing_m", "min_cell_fill"):
             v = float(getattr(self, name))
             if not (math.isfinite(v) and v > 0):
@@ -160,7 +166,7 @@ def plan_touches(smap: Any, threshold: float, *, region: RegionConfig | None = N
     """Value every candidate touch of ``smap`` (a :class:`SemanticMap`, region model) for the decision
     ``E[psi] < threshold``; see the module docstring. ``valid(point_m, normal)``: False (or a
     ``ValueError``) rejects a target (e.g. outside the workspace)."""
-    from estimator.plan import decision_error, psi_nodes, touch_value
+    from estimator.plan import class_entropy, decision_error, psi_nodes, touch_value
 
     rc = region or RegionConfig()
     pc = config or PlanConfig()
@@ -184,6 +190,8 @@ def plan_touches(smap: Any, threshold: float, *, region: RegionConfig | None = N
     uq = smap.belief_model.answer(ustate[:, 2:], ustate[:, 1] > 0, ustate[:, 0].astype(np.int64), smap.history, thr)
     argmax, mean_v, pb_v = uq.argmax[inv], uq.mean[inv], uq.prob_below[inv]
     err_v = decision_error(pb_v, mean_v, thr)
+    # what a touch can at most remove from a voxel: its decision error, plus its weighted class entropy
+    gain_v = err_v + pc.class_weight * class_entropy(uq.class_probs)[inv] if pc.class_weight > 0 else err_v
     normals = surface_normals(smap)
     labels = segment_labels(vox, argmax if rc.same_class else None,
                             surface_colours(smap) if rc.colour_tol is not None else None,
@@ -242,7 +250,7 @@ def plan_touches(smap: Any, threshold: float, *, region: RegionConfig | None = N
         return plan
     pool = target.copy()
     # ---------------------------------------------------------------- bound, then value the best bounds
-    cell_err = np.bincount(cell, weights=err_v, minlength=n_cell)
+    cell_err = np.bincount(cell, weights=gain_v, minlength=n_cell)
     ctree = type(tree)(mean)
     near_cells = ctree.query_ball_point(target, rc.radius_m)
     lens = np.fromiter((len(js) for js in near_cells), dtype=np.int64, count=len(near_cells))
@@ -276,7 +284,7 @@ def plan_touches(smap: Any, threshold: float, *, region: RegionConfig | None = N
     st = ustate[lstate[:, 1].astype(np.int64)]
     belief = smap.belief_model.beliefs(st[:, 2:], st[:, 0].astype(np.int64), smap.history)
     tv = touch_value(belief, lstate[:, 0].astype(np.int64), thr, len(regions), lw,
-                     nodes=psi_nodes(smap.table, pc.n_nodes))
+                     nodes=psi_nodes(smap.table, pc.n_nodes), class_weight=pc.class_weight)
     pb = np.array([float(pb_v[ix].mean()) if ix.size else math.nan for ix in idx_of])
     names = smap.class_names
     out = [Candidate(point_m=tuple(float(v) for v in target[i]), normal=tuple(float(v) for v in cnormal[cand[i]]),

@@ -7,7 +7,7 @@ import pytest
 from scipy import stats
 
 from estimator import MaterialTable, RegionBelief
-from estimator.plan import decision_error, psi_nodes, touch_value
+from estimator.plan import class_entropy, decision_error, psi_nodes, touch_value
 
 
 @pytest.fixture(scope="module")
@@ -26,10 +26,10 @@ def test_decision_error_by_hand():
     np.testing.assert_allclose(decision_error([0.7, 0.7, 0.2], [0.2, 0.3, 0.3], 0.25), [0.3, 0.7, 0.2])
 
 
-def _monte_carlo(table, belief, threshold, n, rng):
-    """Expected decision error after one touch, by simulation: draw the class from the belief's posterior,
-    the measurement from that class's Student-t predictive (spec: df 2 beta, loc tau, scale^2
-    gamma (kappa + 1) / (beta kappa)), touch, average the error."""
+def _touched_by_simulation(table, belief, n, rng):
+    """``n`` draws of the belief after one touch: the class from the belief's posterior, the measurement
+    from that class's Student-t predictive (spec: df 2 beta, loc tau, scale^2 gamma (kappa + 1) /
+    (beta kappa)), clipped to the valid range, then the touch."""
     p = belief.class_probs()[0]
     tau, kappa, beta, gamma = (np.broadcast_to(a, (1, table.k))[0] for a in belief.nig_params())
     z = rng.choice(table.k, size=n, p=p)
@@ -37,7 +37,12 @@ def _monte_carlo(table, belief, threshold, n, rng):
     psi = stats.t.rvs(df=2 * beta[z], loc=tau[z], scale=scale[z], random_state=rng)
     lo, hi = table.valid_range
     psi = np.clip(psi, lo, hi)
-    after = belief[np.zeros(n, dtype=np.int64)].touch(psi)
+    return belief[np.zeros(n, dtype=np.int64)].touch(psi)
+
+
+def _monte_carlo(table, belief, threshold, n, rng):
+    """Expected decision error after one touch, by simulation."""
+    after = _touched_by_simulation(table, belief, n, rng)
     return float(np.mean(decision_error(after.prob_below(threshold), after.mean(), threshold)))
 
 
@@ -100,3 +105,38 @@ def test_bad_input(table):
         touch_value(b, [0, 0], 0.25, 1, [1.0, -1.0])
     with pytest.raises(ValueError, match="quadrature"):
         psi_nodes(table, 2)
+
+
+# ----------------------------------------------------------------------------- the class-information term
+
+def test_class_entropy_by_hand():
+    # uniform over 4: ln 4; certain: 0; (1/2, 1/2): ln 2
+    np.testing.assert_allclose(class_entropy([[0.25] * 4, [1.0, 0, 0, 0], [0.5, 0.5, 0, 0]]),
+                               [np.log(4), 0.0, np.log(2)], atol=1e-15)
+
+
+@pytest.mark.parametrize("vision", ["snow", "wood"])
+def test_expected_class_entropy_reduction_matches_monte_carlo(table, vision):
+    b = RegionBelief.from_vision(table, onehot(table, vision)[None, :])
+    tv = touch_value(b, [0], 0.25, 1, class_weight=1.0)
+    after = _touched_by_simulation(table, b, 40_000, np.random.default_rng(5))
+    want = float(class_entropy(b.class_probs())[0]) - float(np.mean(class_entropy(after.class_probs())))
+    # the entropy of 8 classes is within [0, ln 8 = 2.08]; its MC sd over 40,000 draws is below
+    # 2.08 / 2 / sqrt(40000) ~ 0.005: 0.02 is 4 sd
+    assert tv.class_gain[0] == pytest.approx(want, abs=0.02)
+    assert tv.class_gain[0] > 0.05  # a touch tells about the class (an ambiguous 5-label prior)
+    # the gain is the decision's plus the weighted class term; the decision fields are unchanged
+    plain = touch_value(b, [0], 0.25, 1)
+    assert tv.gain[0] == pytest.approx(plain.gain[0] + tv.class_gain[0], rel=1e-12)
+    assert tv.err_after[0] == plain.err_after[0] and not plain.class_gain.any()
+
+
+def test_class_weight_bad_input(table):
+    b = RegionBelief.from_vision(table, onehot(table, "snow")[None, :])
+    for w in (-0.1, float("nan")):
+        with pytest.raises(ValueError, match="class_weight"):
+            touch_value(b, [0], 0.25, 1, class_weight=w)
+    from estimator.map.plan import PlanConfig
+
+    with pytest.raises(ValueError, match="class_weight"):
+        PlanConfig(class_weight=-1.0)

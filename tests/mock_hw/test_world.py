@@ -328,3 +328,32 @@ def test_joint_stand_in_is_smooth_and_deterministic():
     q1 = w.joint_positions()
     assert np.all(np.abs(q1 - q0) < 1e-3) and not np.array_equal(q0, q1)
     assert np.array_equal(ContactWorld().joint_positions(), q0)
+
+
+def test_the_worlds_quaternions_agree_with_scipy():
+    """The world's plain-float rotation arithmetic (what a turning moveL runs every sub-step) against
+    scipy's Rotation: products, rotation vectors (angle in [0, pi]) and matrices to 1e-12."""
+    from scipy.spatial.transform import Rotation
+
+    from mock_hw.world import _q_from_rotvec, _q_mul, _q_to_matrix, _q_to_rotvec
+
+    rng = np.random.default_rng(0)
+    for _ in range(300):
+        a, b = rng.normal(size=3) * rng.uniform(0, 1.5), rng.normal(size=3)
+        ref = Rotation.from_rotvec(a) * Rotation.from_rotvec(b)
+        q = _q_mul(_q_from_rotvec(a), _q_from_rotvec(b))
+        np.testing.assert_allclose(_q_to_rotvec(q), ref.as_rotvec(), atol=1e-12)
+        np.testing.assert_allclose(_q_to_matrix(q), ref.as_matrix(), atol=1e-12)
+    for v in [(1e-9, 0.0, 0.0), (0.0, 0.0, 0.0), (np.pi, 0.0, 0.0), (0.0, -2.519, -0.077)]:
+        np.testing.assert_allclose(_q_to_rotvec(_q_from_rotvec(v)), Rotation.from_rotvec(v).as_rotvec(), atol=1e-15)
+
+
+def test_a_turning_move_ends_at_the_commanded_pose():
+    from mock_hw.world import ContactWorld
+
+    w = ContactWorld()
+    target = (0.628, 0.064, 0.636, 0.0, -2.519, -0.077)
+    w.move_linear(target, 0.25, 1.0)
+    w.step(6.0)
+    np.testing.assert_allclose(w.tcp_pose(), target, atol=1e-9)
+    assert w.motion_done()

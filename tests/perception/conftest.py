@@ -31,3 +31,19 @@ def mock_views():
     for f, P in zip(frames, poses):
         assert np.allclose(cam.truth(f.seq).T_base_tool, P)  # each frame was rendered from its own pose
     return [(f.color, P) for f, P in zip(frames, poses)], frames[0].intrinsics
+
+
+@pytest.fixture()
+def mock_calib(tmp_path):
+    """``camera.toml`` of the mock's true mounting, as a perfect calibration would give it (the
+    calibration itself: test_calibrate_cmd.py), with the mock camera's intrinsics at 160x120."""
+    from drivers.camera import Intrinsics, pose_matrix
+    from feelit.calibrate_cmd import MOCK_T_TOOL_CAMERA
+    from perception.calib_file import CameraCalibration, write_calibration
+
+    residuals = {"reprojection_px": 0.2, "board_consistency_mm": 0.5, "board_consistency_deg": 0.1,
+                 "method_spread_mm": 0.2, "method_spread_deg": 0.02}
+    f = 525.0 * 160 / 640
+    cal = CameraCalibration(Intrinsics(f, f, 80.0, 60.0, 160, 120), pose_matrix(MOCK_T_TOOL_CAMERA),
+                            residuals=residuals, n_views=15)
+    return write_calibration(tmp_path / "camera.toml", cal)

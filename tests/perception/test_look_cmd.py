@@ -6,28 +6,14 @@ import json
 import numpy as np
 import pytest
 
-from drivers.camera import Intrinsics, pose_matrix
+from drivers.camera import pose_matrix
 from feelit.calibrate_cmd import MOCK_T_TOOL_CAMERA
 from feelit.cli import main
-from perception.calib_file import CameraCalibration, write_calibration
-
-RESIDUALS = {"reprojection_px": 0.2, "board_consistency_mm": 0.5, "board_consistency_deg": 0.1,
-             "method_spread_mm": 0.2, "method_spread_deg": 0.02}
 
 
-@pytest.fixture()
-def calib(tmp_path):
-    # the mock's true mounting, as a perfect calibration would give it (the calibration itself is
-    # tested in test_calibrate_cmd.py); intrinsics are the mock camera's at 160x120
-    f = 525.0 * 160 / 640
-    cal = CameraCalibration(Intrinsics(f, f, 80.0, 60.0, 160, 120), pose_matrix(MOCK_T_TOOL_CAMERA),
-                            residuals=RESIDUALS, n_views=15)
-    return write_calibration(tmp_path / "camera.toml", cal)
-
-
-def test_look_on_the_mock_writes_frames_that_map_build_integrates(tmp_path, calib, capsys):
+def test_look_on_the_mock_writes_frames_that_map_build_integrates(tmp_path, mock_calib, capsys):
     frames = tmp_path / "frames"
-    assert main(["look", "--camera", "mock:size=160x120,rate=2", "--robot", "mock", "--calib", str(calib),
+    assert main(["look", "--camera", "mock:size=160x120,rate=2", "--robot", "mock", "--calib", str(mock_calib),
                  "--segmenter", "segnet", "--frames", "6", "--out", str(frames)]) == 0
     meta = json.loads((frames / "frames.json").read_text())
     assert len(meta["frames"]) == 6 and all("probs" in f for f in meta["frames"])
@@ -42,14 +28,14 @@ def test_look_on_the_mock_writes_frames_that_map_build_integrates(tmp_path, cali
     assert out["frames_used"] == 6 and out["frames_skipped"] == 0 and out["surface_voxels"] > 1000
 
 
-def test_look_logs_every_frame_with_labels_in_the_class_colours(tmp_path, calib):
+def test_look_logs_every_frame_with_labels_in_the_class_colours(tmp_path, mock_calib):
     """--log: colour, depth, info, labels (class ids and the figures' class colours) and base -> camera
     on /tf, one of each per captured frame; the logged images are the frames written to the folder."""
     from estimator.map import class_palette
     from logs import open_log
 
     frames, log = tmp_path / "frames", tmp_path / "look.mcap"
-    assert main(["look", "--camera", "mock:size=160x120,rate=2", "--robot", "mock", "--calib", str(calib),
+    assert main(["look", "--camera", "mock:size=160x120,rate=2", "--robot", "mock", "--calib", str(mock_calib),
                  "--segmenter", "truth", "--frames", "3", "--labels", "--out", str(frames), "--log", str(log)]) == 0
     with open_log(log) as r:
         topics = r.topics
@@ -68,9 +54,9 @@ def test_look_logs_every_frame_with_labels_in_the_class_colours(tmp_path, calib)
     assert np.allclose(tf.translation, T[:3, 3])  # the pose the map integrates
 
 
-def test_look_labels_option_writes_label_pngs(tmp_path, calib):
+def test_look_labels_option_writes_label_pngs(tmp_path, mock_calib):
     frames = tmp_path / "frames"
-    assert main(["look", "--camera", "mock:size=160x120,rate=2", "--robot", "mock", "--calib", str(calib),
+    assert main(["look", "--camera", "mock:size=160x120,rate=2", "--robot", "mock", "--calib", str(mock_calib),
                  "--segmenter", "truth", "--frames", "2", "--labels", "--out", str(frames)]) == 0
     meta = json.loads((frames / "frames.json").read_text())
     assert all("labels" in f for f in meta["frames"])
@@ -81,8 +67,8 @@ def test_look_labels_option_writes_label_pngs(tmp_path, calib):
     (["--camera", "mock", "--robot", "mock", "--frames", "0"], "--frames must be a positive integer"),
     (["--camera", "mock", "--robot", "mock", "--segmenter", "torch:x.pt"], "unknown segmenter"),
 ])
-def test_bad_input_is_one_line_and_exit_2(tmp_path, calib, capsys, argv, names):
-    assert main(["look", *argv, "--calib", str(calib), "--out", str(tmp_path / "f")]) == 2
+def test_bad_input_is_one_line_and_exit_2(tmp_path, mock_calib, capsys, argv, names):
+    assert main(["look", *argv, "--calib", str(mock_calib), "--out", str(tmp_path / "f")]) == 2
     err = capsys.readouterr().err
     assert names in err and err.count("\n") == 1
 
@@ -94,7 +80,7 @@ def test_missing_calibration_is_named(tmp_path, capsys):
 
 
 @pytest.mark.slow
-def test_look_with_a_ur_arm_pairs_frames_with_the_rtde_pose(tmp_path, calib, capsys):
+def test_look_with_a_ur_arm_pairs_frames_with_the_rtde_pose(tmp_path, mock_calib, capsys):
     """The real-arm branch: URArm (ur_rtde) against the mock controller, a frame folder as the camera,
     each frame's pose = the arm's TCP at its receive time times T_tool_camera."""
     pytest.importorskip("rtde_control")
@@ -114,7 +100,7 @@ def test_look_with_a_ur_arm_pairs_frames_with_the_rtde_pose(tmp_path, calib, cap
     host = f"127.{(pid >> 8) & 255}.{pid & 255}.78"
     tcp = (0.45, -0.05, 0.5, np.pi, 0.0, 0.0)  # at rest, pointing down
     with MockURController(host, world=KinematicWorld(start_pose=tcp)):
-        assert main(["look", "--camera", f"folder:{src}", "--robot", f"ur:{host}", "--calib", str(calib),
+        assert main(["look", "--camera", f"folder:{src}", "--robot", f"ur:{host}", "--calib", str(mock_calib),
                      "--frames", "4", "--out", str(tmp_path / "out")]) == 0
     meta = json.loads((tmp_path / "out" / "frames.json").read_text())
     assert len(meta["frames"]) == 4

@@ -9,26 +9,14 @@ import math
 import numpy as np
 import pytest
 
-from drivers.camera import Intrinsics, pose_matrix
+from drivers.camera import pose_matrix
 from feelit.calibrate_cmd import MOCK_T_TOOL_CAMERA
 from feelit.cli import main
-from perception.calib_file import CameraCalibration, write_calibration
 
-RESIDUALS = {"reprojection_px": 0.2, "board_consistency_mm": 0.5, "board_consistency_deg": 0.1,
-             "method_spread_mm": 0.2, "method_spread_deg": 0.02}
 #: the mock cell shares a loaded 2-core host with the rest of the suite: the staleness limits at the
 #: mock cell's ceiling (1 s of the cell's time, safety.mock_cell), the views crossed at the top speed
 LOADED_HOST = ["--set", "safety.arm_stale_s=1.0", "--set", "safety.overrun_s=1.0", "--set", "safety.ft_stale_s=1.0",
                "--set", "approach.speed_mm_s=250"]
-
-
-@pytest.fixture()
-def calib(tmp_path):
-    # the mock's true mounting (a perfect calibration); intrinsics of the mock camera at 160x120
-    f = 525.0 * 160 / 640
-    cal = CameraCalibration(Intrinsics(f, f, 80.0, 60.0, 160, 120), pose_matrix(MOCK_T_TOOL_CAMERA),
-                            residuals=RESIDUALS, n_views=15)
-    return write_calibration(tmp_path / "camera.toml", cal)
 
 
 def test_generated_views_look_at_their_points_from_the_asked_distance_and_tilt():
@@ -51,20 +39,20 @@ def test_generated_views_look_at_their_points_from_the_asked_distance_and_tilt()
     assert np.allclose(np.diff(az), 2 * math.pi / 6, atol=1e-9)
 
 
-def test_dry_run_prints_the_views_and_a_view_outside_the_box_is_refused(calib, capsys):
-    assert main(["look", "--camera", "mock", "--robot", "mock", "--calib", str(calib), "--views", "5",
+def test_dry_run_prints_the_views_and_a_view_outside_the_box_is_refused(mock_calib, capsys):
+    assert main(["look", "--camera", "mock", "--robot", "mock", "--calib", str(mock_calib), "--views", "5",
                  "--dry-run"]) == 0
     out = capsys.readouterr().out
     rows = [ln for ln in out.splitlines() if ln[:1].isdigit() and "[" in ln[:8]]
     assert len(rows) == 5 and "nothing moved" in out
     # a box lower than the views' TCP heights (0.6 m)
-    assert main(["look", "--camera", "mock", "--robot", "mock", "--calib", str(calib), "--views", "5", "--dry-run",
+    assert main(["look", "--camera", "mock", "--robot", "mock", "--calib", str(mock_calib), "--views", "5", "--dry-run",
                  "--workspace=-0.9,-0.9,-0.1,0.9,0.9,0.5"]) == 2
     err = capsys.readouterr().err
     assert "view 0: TCP" in err and "outside the workspace box" in err and err.count("\n") == 1
 
 
-def test_views_file(tmp_path, calib, capsys):
+def test_views_file(tmp_path, mock_calib, capsys):
     f = tmp_path / "views.toml"
     f.write_text("[[view]]\ntcp_pose = [0.3, -0.4, 0.6, 2.4, 0.3, 0.1]\n\n"
                  "[[view]]\neye_m = [0.1, 0.45, 0.6]\ntarget_m = [0.0, 0.0, 0.0]\n")
@@ -73,24 +61,24 @@ def test_views_file(tmp_path, calib, capsys):
     v0, v1 = load_views(f, pose_matrix(MOCK_T_TOOL_CAMERA))
     assert np.allclose(v0.T_base_tool, pose_matrix((0.3, -0.4, 0.6, 2.4, 0.3, 0.1)))
     assert np.allclose(v1.T_base_camera[:3, 3], (0.1, 0.45, 0.6))
-    assert main(["look", "--camera", "mock", "--robot", "mock", "--calib", str(calib), "--views-file", str(f),
+    assert main(["look", "--camera", "mock", "--robot", "mock", "--calib", str(mock_calib), "--views-file", str(f),
                  "--dry-run"]) == 0
     assert "2 views (file" in capsys.readouterr().out
     f.write_text("[[view]]\ntcp_pose = [0.3, -0.4]\n")
-    assert main(["look", "--camera", "mock", "--robot", "mock", "--calib", str(calib), "--views-file", str(f),
+    assert main(["look", "--camera", "mock", "--robot", "mock", "--calib", str(mock_calib), "--views-file", str(f),
                  "--dry-run"]) == 2
     err = capsys.readouterr().err
     assert "view #1: tcp_pose must be 6 finite numbers" in err and str(f) in err
 
 
-def test_look_moves_the_mock_arm_through_the_views_and_maps_the_table(tmp_path, calib, capsys, ur_host):
+def test_look_moves_the_mock_arm_through_the_views_and_maps_the_table(tmp_path, mock_calib, capsys, ur_host):
     from estimator import MaterialTable
     from estimator.map import SemanticMap
     from logs import open_log
     from mock_hw.scene import TableScene, evaluate_map, read_scene_record
 
     m, log = tmp_path / "map", tmp_path / "look.mcap"
-    assert main(["look", "--camera", "mock:size=160x120", "--robot", f"mock:{ur_host}", "--calib", str(calib),
+    assert main(["look", "--camera", "mock:size=160x120", "--robot", f"mock:{ur_host}", "--calib", str(mock_calib),
                  "--views", "4", "--segmenter", "truth", "--yes", "--map-out", str(m), "--log", str(log), "--mock-speed", "1",
                  *LOADED_HOST]) == 0, capsys.readouterr()
     out = capsys.readouterr().out
@@ -129,3 +117,8 @@ def test_look_moves_the_mock_arm_through_the_views_and_maps_the_table(tmp_path, 
         T_bt[:3, 3] = st.translation
         T = T_bt @ T_tc
         assert np.allclose(tf.translation, T[:3, 3], atol=1e-5)  # at rest: the arm stands still to 1e-5 m
+    # the map rebuilt from the log: the same surface voxels and label counts, bit for bit
+    capsys.readouterr()
+    assert main(["-v", "replay", "--check", "--no-progress", str(log)]) == 0
+    row = [ln for ln in capsys.readouterr().out.splitlines() if ln.startswith("map from 4 frames")]
+    assert row and "yes" in row[0] and "bit-equal (sha256)" in row[0]

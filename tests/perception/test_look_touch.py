@@ -5,39 +5,24 @@ from __future__ import annotations
 
 import json
 
-import pytest
-
-from drivers.camera import Intrinsics, pose_matrix
-from feelit.calibrate_cmd import MOCK_T_TOOL_CAMERA
 from feelit.cli import main
-from perception.calib_file import CameraCalibration, write_calibration
 
-RESIDUALS = {"reprojection_px": 0.2, "board_consistency_mm": 0.5, "board_consistency_deg": 0.1,
-             "method_spread_mm": 0.2, "method_spread_deg": 0.02}
 #: a loaded 2-core host: staleness limits at the mock cell's ceiling (1 s of its time), fast view moves
 LOADED_HOST = ["--set", "safety.arm_stale_s=1.0", "--set", "safety.overrun_s=1.0", "--set", "safety.ft_stale_s=1.0",
                "--set", "approach.speed_mm_s=250"]
-
-
-@pytest.fixture()
-def calib(tmp_path):
-    f = 525.0 * 160 / 640  # the mock's true mounting, the mock camera's intrinsics at 160x120
-    cal = CameraCalibration(Intrinsics(f, f, 80.0, 60.0, 160, 120), pose_matrix(MOCK_T_TOOL_CAMERA),
-                            residuals=RESIDUALS, n_views=15)
-    return write_calibration(tmp_path / "camera.toml", cal)
 
 
 def _look(calib, *extra):
     return ["probe", "--mock", "--look", "--camera", "mock:size=160x120", "--calib", str(calib), *extra]
 
 
-def test_look_plan_touch_in_one_session(tmp_path, calib, capsys, ur_host):
+def test_look_plan_touch_in_one_session(tmp_path, mock_calib, capsys, ur_host):
     from estimator import MaterialTable
     from estimator.map import SemanticMap
     from logs import open_log
 
     log = tmp_path / "s.mcap"
-    rc = main(_look(calib, "--robot", ur_host, "--views", "3", "--auto", "1", "--segmenter", "segnet", "--yes",
+    rc = main(_look(mock_calib, "--robot", ur_host, "--views", "3", "--auto", "1", "--segmenter", "segnet", "--yes",
                     "--log", str(log), "--mock-speed", "1", *LOADED_HOST))
     out = capsys.readouterr().out
     assert rc == 0, out[-3000:]
@@ -96,16 +81,16 @@ def _replay_rebuilds_the_map(log, capsys):
     assert not rows["map from 3 frames"].equal and "differs" in rows["map from 3 frames"].detail
 
 
-def test_session_dry_run_and_bad_input(tmp_path, calib, capsys):
-    assert main(_look(calib, "--views", "3", "--auto", "2", "--dry-run")) == 0
+def test_session_dry_run_and_bad_input(tmp_path, mock_calib, capsys):
+    assert main(_look(mock_calib, "--views", "3", "--auto", "2", "--dry-run")) == 0
     out = capsys.readouterr().out
     assert "look: 3 views" in out and "up to 2 touches chosen by the planner" in out and "nothing moved" in out
     cases = [
-        (_look(calib, "--views", "3", "--auto", "2", "--at", "0.1,0.1,0"), "--auto K plans the targets"),
-        (_look(calib, "--auto", "2"), "--look needs viewpoints"),
+        (_look(mock_calib, "--views", "3", "--auto", "2", "--at", "0.1,0.1,0"), "--auto K plans the targets"),
+        (_look(mock_calib, "--auto", "2"), "--look needs viewpoints"),
         (["probe", "--mock", "--look", "--views", "3", "--auto", "1"], "--look needs the camera"),
-        (_look(calib, "--views", "3", "--auto", "0"), "--auto must be a positive"),
-        (_look(calib, "--views", "3", "--auto", "1", "--mock-scene", "uniform"), "needs a scene for the camera"),
+        (_look(mock_calib, "--views", "3", "--auto", "0"), "--auto must be a positive"),
+        (_look(mock_calib, "--views", "3", "--auto", "1", "--mock-scene", "uniform"), "needs a scene for the camera"),
         (["probe", "--mock", "--auto", "1"], "plans on a map"),
         (["probe", "--mock", "--views", "3", "--at", "0.1,0.1,0"], "viewpoints of --look"),
     ]
