@@ -42,7 +42,7 @@ def run(n_views: int, size: tuple[int, int], speed: float, host: str) -> dict[st
     from feelit.demo import mock_relaxation
     from feelit.look import SegNetSegmenter
     from feelit.look_session import LabelsOnly, demo_scene, generate_views, mock_camera_on, run_look
-    from feelit.probe_cmd import hardware, mock_world
+    from feelit.cell import hardware, mock_world
     from logs import SessionLog
     from probe.config import ProbeConfig
 

@@ -25,10 +25,10 @@ import logs.cli
 import mock_hw.cli
 import probe.replay.cli
 
-from . import calibrate_cmd, check_cmd, demo, look, measurements_cmd, plan_cmd, probe_cmd
+from . import calibrate_cmd, check_cmd, demo, look_session, measurements_cmd, plan_cmd, probe_cmd
 
 #: modules whose ``register(subparsers)`` adds subcommands, in help order
-COMMAND_MODULES = (estimator.cli, estimator.table_cli, measurements_cmd, calibrate_cmd, estimator.map.cli, look,
+COMMAND_MODULES = (estimator.cli, estimator.table_cli, measurements_cmd, calibrate_cmd, estimator.map.cli, look_session,
                    logs.cli, probe.replay.cli, check_cmd, plan_cmd, probe_cmd, mock_hw.cli, demo)
 
 

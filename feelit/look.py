@@ -10,8 +10,9 @@ intrinsics the colour stream's, and semantics the segmenter's probabilities at t
 resolution in the table's class order. The map's world frame is then the robot base, so
 a map point is directly a probe target.
 
-``feelit look`` (:func:`register`) captures such frames into a frame folder for
-``feelit map build``.
+``feelit look`` (registered in :mod:`feelit.look_session`) captures such frames into a frame folder
+for ``feelit map build`` when the operator moves the arm (:func:`freedrive_cmd`), or moves the arm
+through viewpoints itself.
 
 Also here (the only package allowed to import both ``drivers`` backends and ``mock_hw``):
 :func:`open_any_camera` (``mock[:rate=HZ,size=WxH,seed=N]`` besides
@@ -33,7 +34,7 @@ from drivers.camera import Camera, CameraFrame, pose_matrix
 from perception.segment import Segmenter
 
 __all__ = ["PoseHistory", "SegNetSegmenter", "TruthSegmenter", "capture_frames", "frame_for_map", "open_any_camera",
-           "register"]
+           "freedrive_cmd"]
 
 log = logging.getLogger(__name__)
 
@@ -280,68 +281,6 @@ def open_any_camera(spec: str, *, clock: Any = None, scene: Any = None, pose_sou
 
 # ----------------------------------------------------------------------------- the command
 
-def register(subparsers: Any) -> None:
-    """``feelit look``: capture map frames (camera + arm pose + calibration + segmenter) into a frame folder."""
-    p = subparsers.add_parser(
-        "look", help="map the table: move the arm through viewpoints (or follow freedrive), segment and integrate "
-                     "each frame, save the map and the frames",
-        description="With --views N or --views-file: moves the arm through viewpoints over the table (guarded by the "
-                    "probe's safety monitor; --dry-run prints them, workspace-checked; confirmation as for probing), "
-                    "takes one frame at rest at each, poses T_base_tool(t_frame) x T_tool_camera from --calib, "
-                    "semantics from --segmenter, integrates them into a map (--map-out) and logs everything. "
-                    "Without: captures --frames frames while the operator moves the arm (freedrive; on the mock a "
-                    "path over the table) into a frame folder for 'feelit map build'.")
-    p.add_argument("--camera", required=True, metavar="SPEC", help="realsense[:SERIAL], rsbag:FILE, folder:DIR or mock[:...]")
-    p.add_argument("--robot", required=True, metavar="ur:HOST|mock[:HOST]",
-                   help="the arm carrying the camera (mock: the mock UR through ur_rtde, on a loopback HOST)")
-    p.add_argument("--calib", required=True, metavar="camera.toml", help="from 'feelit calibrate-hand-eye'")
-    add_view_arguments(p)
-    p.add_argument("--segmenter", default="none", metavar="SPEC",
-                   help="onnx:MODEL.onnx[,SIDECAR.toml], segnet or truth (mock camera only), or none [none]")
-    p.add_argument("--table", default="friction", help="material table (class names and order) [friction]")
-    p.add_argument("--frames", default="10", help="frames to capture [10]")
-    p.add_argument("--every", default="1", help="keep every N-th camera frame [1]")
-    p.add_argument("--latency-ms", default="0", help="camera exposure-to-receipt latency, ms: the arm pose is taken "
-                   "that much before each frame's receive time [0]")
-    p.add_argument("--labels", action="store_true", help="store argmax label PNGs instead of probabilities")
-    p.add_argument("--seed", default="0", help="mock scene seed [0]")
-    p.add_argument("--out", metavar="DIR", help="the frame folder to write (needed without --views)")
-    p.add_argument("--map-out", metavar="DIR", help="with --views: integrate the frames into a semantic map saved here")
-    p.add_argument("--overwrite", action="store_true", help="replace a non-empty --out")
-    p.add_argument("--log", metavar="FILE.mcap", help="also log every frame (colour, depth, info, labels, the "
-                                                     "labels in the class colours, /tf base -> camera) to a session log")
-    p.set_defaults(func=_look_cmd)
-
-
-def add_view_arguments(p: argparse.ArgumentParser, *, prefix: str = "") -> None:
-    """The viewpoint flags of ``feelit look`` (and ``feelit probe --look``)."""
-    g = p.add_argument_group("viewpoints (the arm moves; without them: freedrive)")
-    m = g.add_mutually_exclusive_group()
-    m.add_argument("--views", type=int, default=None, metavar="N",
-                   help="generate N views over the table region and move the arm through them")
-    m.add_argument("--views-file", metavar="FILE.toml", help="[[view]] entries: tcp_pose = [...] or eye_m + target_m")
-    if not prefix:
-        m.add_argument("--freedrive", action="store_true",
-                       help="take --frames frames while the operator moves the arm (the default without views)")
-    g.add_argument("--region", metavar="X0,Y0,X1,Y1", help="the table rectangle to view (base frame, m) [the mock "
-                   "scene's table; on a real arm the workspace box's footprint]")
-    g.add_argument("--table-z", type=float, default=None, metavar="Z", help="the table's height (base frame, m) [0]")
-    g.add_argument("--view-distance", type=float, default=0.75, metavar="M",
-                   help="camera distance from the point it looks at (m) [0.75]")
-    g.add_argument("--view-tilt-deg", type=float, default=35.0, metavar="DEG", help="tilt from the vertical [35]")
-    g.add_argument("--settle", type=float, default=0.3, metavar="S", help="wait at rest before the frame (s) [0.3]")
-    if not prefix:
-        g.add_argument("--ft", metavar="SPEC", help="the force-torque sensor the safety monitor watches while the arm "
-                                                     "moves (a real arm; the mock cell brings its own)")
-        from .regions import add_config_arguments
-
-        add_config_arguments(g, "speeds, workspace box, safety limits")
-        g.add_argument("--mock-speed", type=float, default=2.0, metavar="X",
-                       help="with --robot mock: simulated seconds per real second [2]")
-        g.add_argument("--dry-run", action="store_true", help="print the views (workspace-checked); move nothing")
-        g.add_argument("--yes", action="store_true", help="do not ask for confirmation before moving")
-
-
 def _int(text: str, what: str) -> int:
     try:
         v = int(text)
@@ -395,17 +334,8 @@ def _mock_session(args: argparse.Namespace, table: Any, T_tc: np.ndarray, n: int
         return capture_frames(cam, history, T_tc, seg, n, every=every, on_frame=on_frame)
 
 
-def _look_cmd(args: argparse.Namespace) -> int:
-    if args.views is not None or args.views_file:
-        if args.freedrive:
-            raise ValueError("--freedrive and --views/--views-file: choose one")
-        from .look_session import look_views_cmd
-
-        return look_views_cmd(args)
-    return _freedrive_cmd(args)
-
-
-def _freedrive_cmd(args: argparse.Namespace) -> int:
+def freedrive_cmd(args: argparse.Namespace) -> int:
+    """``feelit look`` without views: ``--frames`` frames while the operator moves the arm, into ``--out``."""
     import sys
 
     from estimator.map.io import FolderWriter

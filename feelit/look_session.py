@@ -1,4 +1,4 @@
-"""``feelit look`` moving the arm: viewpoints over the table, guarded moves, a frame at rest at each,
+"""``feelit look`` (:func:`register`) and its moving mode: viewpoints over the table, guarded moves, a frame at rest at each,
 segmented and integrated into the semantic map, everything in the session log.
 
 Viewpoints (:class:`View`, base frame, m): generated over the table region
@@ -28,6 +28,7 @@ integrated into the map.
 """
 from __future__ import annotations
 
+import argparse
 import dataclasses
 import hashlib
 import json
@@ -41,8 +42,11 @@ import numpy as np
 
 from drivers.camera import pose_matrix
 
+from .regions import add_config_arguments
+
 __all__ = ["View", "generate_views", "load_views", "check_views", "format_views", "LookOutcome", "run_look",
-           "segmenter_identity", "ur_pose", "views_metadata", "LabelsOnly"]
+           "segmenter_identity", "ur_pose", "views_metadata", "LabelsOnly", "register",
+           "add_view_arguments"]
 
 log = logging.getLogger(__name__)
 
@@ -382,7 +386,7 @@ def look_views_cmd(args: Any) -> int:
     from probe.replay.map_rebuild import LOOK_FRAME_PREFIX, MAP_SUMMARY, frame_metadata, map_summary
 
     from .look import _segmenter, _seed, open_any_camera
-    from .probe_cmd import _check_log_dir, config_from_args, format_relaxed, hardware
+    from .cell import check_log_dir as _check_log_dir, config_from_args, format_relaxed, hardware
     from .session_log import StreamRecorder, routine_log, static_transforms
 
     mock = args.robot.split(":")[0] == "mock"
@@ -436,7 +440,7 @@ def look_views_cmd(args: Any) -> int:
     log_path.parent.mkdir(exist_ok=True)
     world = None
     if mock:
-        from .probe_cmd import mock_world
+        from .cell import mock_world
 
         world = mock_world(str(record["seed"]), table, None)
     meta = {"session": {"command": "feelit look", "argv": json.dumps(sys.argv), "camera": args.camera,
@@ -517,3 +521,75 @@ def _mock_size(spec: str) -> tuple[int, int]:
     from mock_hw.camera import parse_mock_options
 
     return parse_mock_options(spec.partition(":")[2]).get("size", (320, 240))
+
+
+# ----------------------------------------------------------------------------- the command
+
+def register(subparsers: Any) -> None:
+    """``feelit look``: capture map frames (camera + arm pose + calibration + segmenter) into a frame folder."""
+    p = subparsers.add_parser(
+        "look", help="map the table: move the arm through viewpoints (or follow freedrive), segment and integrate "
+                     "each frame, save the map and the frames",
+        description="With --views N or --views-file: moves the arm through viewpoints over the table (guarded by the "
+                    "probe's safety monitor; --dry-run prints them, workspace-checked; confirmation as for probing), "
+                    "takes one frame at rest at each, poses T_base_tool(t_frame) x T_tool_camera from --calib, "
+                    "semantics from --segmenter, integrates them into a map (--map-out) and logs everything. "
+                    "Without: captures --frames frames while the operator moves the arm (freedrive; on the mock a "
+                    "path over the table) into a frame folder for 'feelit map build'.")
+    p.add_argument("--camera", required=True, metavar="SPEC", help="realsense[:SERIAL], rsbag:FILE, folder:DIR or mock[:...]")
+    p.add_argument("--robot", required=True, metavar="ur:HOST|mock[:HOST]",
+                   help="the arm carrying the camera (mock: the mock UR through ur_rtde, on a loopback HOST)")
+    p.add_argument("--calib", required=True, metavar="camera.toml", help="from 'feelit calibrate-hand-eye'")
+    add_view_arguments(p)
+    p.add_argument("--segmenter", default="none", metavar="SPEC",
+                   help="onnx:MODEL.onnx[,SIDECAR.toml], segnet or truth (mock camera only), or none [none]")
+    p.add_argument("--table", default="friction", help="material table (class names and order) [friction]")
+    p.add_argument("--frames", default="10", help="frames to capture [10]")
+    p.add_argument("--every", default="1", help="keep every N-th camera frame [1]")
+    p.add_argument("--latency-ms", default="0", help="camera exposure-to-receipt latency, ms: the arm pose is taken "
+                   "that much before each frame's receive time [0]")
+    p.add_argument("--labels", action="store_true", help="store argmax label PNGs instead of probabilities")
+    p.add_argument("--seed", default="0", help="mock scene seed [0]")
+    p.add_argument("--out", metavar="DIR", help="the frame folder to write (needed without --views)")
+    p.add_argument("--map-out", metavar="DIR", help="with --views: integrate the frames into a semantic map saved here")
+    p.add_argument("--overwrite", action="store_true", help="replace a non-empty --out")
+    p.add_argument("--log", metavar="FILE.mcap", help="also log every frame (colour, depth, info, labels, the "
+                                                     "labels in the class colours, /tf base -> camera) to a session log")
+    p.set_defaults(func=_look_cmd)
+
+
+def add_view_arguments(p: argparse.ArgumentParser, *, prefix: str = "") -> None:
+    """The viewpoint flags of ``feelit look`` (and ``feelit probe --look``)."""
+    g = p.add_argument_group("viewpoints (the arm moves; without them: freedrive)")
+    m = g.add_mutually_exclusive_group()
+    m.add_argument("--views", type=int, default=None, metavar="N",
+                   help="generate N views over the table region and move the arm through them")
+    m.add_argument("--views-file", metavar="FILE.toml", help="[[view]] entries: tcp_pose = [...] or eye_m + target_m")
+    if not prefix:
+        m.add_argument("--freedrive", action="store_true",
+                       help="take --frames frames while the operator moves the arm (the default without views)")
+    g.add_argument("--region", metavar="X0,Y0,X1,Y1", help="the table rectangle to view (base frame, m) [the mock "
+                   "scene's table; on a real arm the workspace box's footprint]")
+    g.add_argument("--table-z", type=float, default=None, metavar="Z", help="the table's height (base frame, m) [0]")
+    g.add_argument("--view-distance", type=float, default=0.75, metavar="M",
+                   help="camera distance from the point it looks at (m) [0.75]")
+    g.add_argument("--view-tilt-deg", type=float, default=35.0, metavar="DEG", help="tilt from the vertical [35]")
+    g.add_argument("--settle", type=float, default=0.3, metavar="S", help="wait at rest before the frame (s) [0.3]")
+    if not prefix:
+        g.add_argument("--ft", metavar="SPEC", help="the force-torque sensor the safety monitor watches while the arm "
+                                                     "moves (a real arm; the mock cell brings its own)")
+        add_config_arguments(g, "speeds, workspace box, safety limits")
+        g.add_argument("--mock-speed", type=float, default=2.0, metavar="X",
+                       help="with --robot mock: simulated seconds per real second [2]")
+        g.add_argument("--dry-run", action="store_true", help="print the views (workspace-checked); move nothing")
+        g.add_argument("--yes", action="store_true", help="do not ask for confirmation before moving")
+
+
+def _look_cmd(args: argparse.Namespace) -> int:
+    if args.views is not None or args.views_file:
+        if args.freedrive:
+            raise ValueError("--freedrive and --views/--views-file: choose one")
+        return look_views_cmd(args)
+    from .look import freedrive_cmd
+
+    return freedrive_cmd(args)

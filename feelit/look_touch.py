@@ -63,8 +63,8 @@ def look_touch_cmd(args: argparse.Namespace) -> int:
     from .look import _segmenter, open_any_camera
     from .look_session import (LabelsOnly, confirm, demo_scene, format_views, mock_camera_on, run_look, save_map,
                                segmenter_identity, ur_pose, views_for, views_metadata)
-    from .probe_cmd import (_check_log_dir, _log_above, _open_map, _record_streams, config_from_args, format_relaxed,
-                            hardware, mock_world)
+    from .cell import (check_log_dir as _check_log_dir, config_from_args, format_relaxed, hardware,
+                       log_above as _log_above, mock_world, open_map as _open_map, record_streams as _record_streams)
     from .regions import region_config
 
     # ---------------------------------------------------------------- checks without hardware
@@ -150,6 +150,11 @@ def look_touch_cmd(args: argparse.Namespace) -> int:
         f"then {len(targets)} given targets"
     print(f"{what}; touch regions: the map's segment within {rc.radius_m:g} m; decision E[{table.symbol}] < "
           f"{threshold:g}; map saved to {map_out}")
+    world = getattr(args, "mock_world", None)
+    if world is not None:
+        print(f"mock cell: {world.describe()}")
+        if world.mismatch is not None:
+            log.warning("map and mock cell disagree: %s", world.mismatch)  # one line, before anything moves
     if format_relaxed(relaxed):
         print(format_relaxed(relaxed))
     if args.dry_run:
@@ -170,8 +175,8 @@ def look_touch_cmd(args: argparse.Namespace) -> int:
         "map_config": {"json": json.dumps(dataclasses.asdict(smap.config))},
         "region_config": {"json": json.dumps(dataclasses.asdict(rc))},
     }
-    if record is not None:
-        meta["mock_scene"] = {"cell": json.dumps(record)}
+    if world is not None:
+        meta["mock_scene"] = world.metadata() if not args.look else {**world.metadata(), "cell": json.dumps(record)}
     if args.look:
         meta["look"] = views_metadata(views, source, args.settle, 0.0)
         meta["camera_calibration"] = {"file": str(args.calib),

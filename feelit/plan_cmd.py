@@ -87,7 +87,7 @@ def plan_cmd(args: argparse.Namespace) -> int:
     from estimator.map.plan import plan_touches
     from probe.config import load_config
 
-    from .probe_cmd import _overrides, _workspace
+    from .cell import parse_overrides as _overrides, parse_workspace as _workspace
 
     if args.n < 1:
         raise ValueError(f"--n must be >= 1, got {args.n}")
