@@ -187,21 +187,6 @@ def choose_targets(report: Any, n: int, threshold: float) -> list[int]:
     return [i for _, i in scores[:n]]
 
 
-def plan_next(smap: Any, cfg: Any, threshold: float, region: Any, index: int) -> tuple[Any, Any]:
-    """The planner's best touch now: ``(probe.config.Target, estimator.map.plan.Candidate)``, or
-    ``(None, None)`` when no candidate is valid."""
-    from estimator.map.plan import plan_touches
-    from probe.config import Target
-
-    from .regions import plan_config, target_validator
-
-    plan = plan_touches(smap, threshold, region=region, config=plan_config(cfg), valid=target_validator(cfg))
-    if not plan.candidates:
-        return None, None
-    best = plan.candidates[0]
-    return Target(best.point_m, best.normal, region_id=f"plan{index}"), best
-
-
 def run_demo(opts: DemoOptions, out: TextIO | None = None) -> dict[str, Any]:
     """Run the demo; print the report to ``out``; return a summary (paths, accuracies, per patch)."""
     from drivers import open_ft
@@ -213,10 +198,11 @@ def run_demo(opts: DemoOptions, out: TextIO | None = None) -> dict[str, Any]:
     from probe.answer import table_metadata, vision_metadata
     from probe.config import ProbeConfig, Target
     from probe.filtering import FilteredWrenchLog
+    from probe.plan import plan_next
     from probe.session import RegionTracker, SessionOutcome, StatusPrinter, run_session
 
     from mock_hw.rig import MockRig, RigConfig
-    from mock_hw.scene import Camera, TableScene, evaluate_map
+    from mock_hw.scene import Camera, TableScene, evaluate_map, scene_record, write_scene_record
     from mock_hw.segnet import SegNet, SegNetConfig
 
     from .session_log import StreamRecorder, routine_log, static_transforms
@@ -355,6 +341,8 @@ def run_demo(opts: DemoOptions, out: TextIO | None = None) -> dict[str, Any]:
     # -------------------------------------------------------------------- report
     map_dir = opts.out_dir / "map"
     smap.save(map_dir)
+    # which table made this map: `feelit probe --mock --map` lays out the same contact world from it
+    write_scene_record(map_dir, scene_record(scene))
     ply = export_ply(smap, opts.out_dir / "map_friction.ply", color_by="property")
     png_class, png_mu = export_topdown(smap, opts.out_dir)
     report_png = _report_png(scene, smap, after, opts.out_dir / "report.png", targets)

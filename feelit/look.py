@@ -10,8 +10,9 @@ intrinsics the colour stream's, and semantics the segmenter's probabilities at t
 resolution in the table's class order. The map's world frame is then the robot base, so
 a map point is directly a probe target.
 
-``feelit look`` (:func:`register`) captures such frames into a frame folder for
-``feelit map build``.
+``feelit look`` (registered in :mod:`feelit.look_session`) captures such frames into a frame folder
+for ``feelit map build`` when the operator moves the arm (:func:`freedrive_cmd`), or moves the arm
+through viewpoints itself.
 
 Also here (the only package allowed to import both ``drivers`` backends and ``mock_hw``):
 :func:`open_any_camera` (``mock[:rate=HZ,size=WxH,seed=N]`` besides
@@ -33,7 +34,7 @@ from drivers.camera import Camera, CameraFrame, pose_matrix
 from perception.segment import Segmenter
 
 __all__ = ["PoseHistory", "SegNetSegmenter", "TruthSegmenter", "capture_frames", "frame_for_map", "open_any_camera",
-           "register"]
+           "freedrive_cmd"]
 
 log = logging.getLogger(__name__)
 
@@ -280,33 +281,6 @@ def open_any_camera(spec: str, *, clock: Any = None, scene: Any = None, pose_sou
 
 # ----------------------------------------------------------------------------- the command
 
-def register(subparsers: Any) -> None:
-    """``feelit look``: capture map frames (camera + arm pose + calibration + segmenter) into a frame folder."""
-    p = subparsers.add_parser(
-        "look", help="capture RGB-D frames with camera-to-base poses and segmentation into a frame folder",
-        description="Captures --frames frames from --camera while the arm moves (freedrive or its own program on a "
-                    "real arm; a path over the table on the mock), poses from the arm's state stream at each frame's "
-                    "time times T_tool_camera from --calib, semantics from --segmenter; writes a frame folder for "
-                    "'feelit map build'.")
-    p.add_argument("--camera", required=True, metavar="SPEC", help="realsense[:SERIAL], rsbag:FILE, folder:DIR or mock[:...]")
-    p.add_argument("--robot", required=True, metavar="ur:HOST|mock", help="the arm carrying the camera")
-    p.add_argument("--calib", required=True, metavar="camera.toml", help="from 'feelit calibrate-hand-eye'")
-    p.add_argument("--segmenter", default="none", metavar="SPEC",
-                   help="onnx:MODEL.onnx[,SIDECAR.toml], segnet or truth (mock camera only), or none [none]")
-    p.add_argument("--table", default="friction", help="material table (class names and order) [friction]")
-    p.add_argument("--frames", default="10", help="frames to capture [10]")
-    p.add_argument("--every", default="1", help="keep every N-th camera frame [1]")
-    p.add_argument("--latency-ms", default="0", help="camera exposure-to-receipt latency, ms: the arm pose is taken "
-                   "that much before each frame's receive time [0]")
-    p.add_argument("--labels", action="store_true", help="store argmax label PNGs instead of probabilities")
-    p.add_argument("--seed", default="0", help="mock scene seed [0]")
-    p.add_argument("--out", required=True, metavar="DIR", help="the frame folder to write")
-    p.add_argument("--overwrite", action="store_true", help="replace a non-empty --out")
-    p.add_argument("--log", metavar="FILE.mcap", help="also log every frame (colour, depth, info, labels, the "
-                                                     "labels in the class colours, /tf base -> camera) to a session log")
-    p.set_defaults(func=_look_cmd)
-
-
 def _int(text: str, what: str) -> int:
     try:
         v = int(text)
@@ -360,7 +334,8 @@ def _mock_session(args: argparse.Namespace, table: Any, T_tc: np.ndarray, n: int
         return capture_frames(cam, history, T_tc, seg, n, every=every, on_frame=on_frame)
 
 
-def _look_cmd(args: argparse.Namespace) -> int:
+def freedrive_cmd(args: argparse.Namespace) -> int:
+    """``feelit look`` without views: ``--frames`` frames while the operator moves the arm, into ``--out``."""
     import sys
 
     from estimator.map.io import FolderWriter
@@ -370,6 +345,8 @@ def _look_cmd(args: argparse.Namespace) -> int:
 
     if args.segmenter != "none":
         parse_segmenter_spec(args.segmenter)  # bad input before any device or scene is opened
+    if not args.out:
+        raise ValueError("--out DIR: the frame folder to write (a map needs --views: --map-out)")
     table = MaterialTable.builtin(args.table)
     cal = read_calibration(args.calib)
     T_tc = cal.T_tool_camera
@@ -392,7 +369,7 @@ def _look_cmd(args: argparse.Namespace) -> int:
         slog.add_file(args.calib)
     on_frame = None if slog is None else (lambda f, mf: log_frame(slog, f, mf, table.names))
     try:
-        mock_cam, mock_arm = args.camera.split(":")[0] == "mock", args.robot == "mock"
+        mock_cam, mock_arm = args.camera.split(":")[0] == "mock", args.robot.split(":")[0] == "mock"
         if mock_cam != mock_arm:
             raise ValueError("the mock camera rides only the mock arm: use --camera mock --robot mock together")
         if mock_cam:

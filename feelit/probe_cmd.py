@@ -26,8 +26,10 @@ import signal
 import sys
 import time
 from pathlib import Path
-from typing import Any, Iterator
+from typing import Any
 
+from .cell import (check_log_dir as _check_log_dir, config_from_args, format_relaxed, hardware,
+                   log_above as _log_above, mock_world, open_map as _open_map, record_streams as _record_streams)
 from .guard import controller_ceiling
 from .regions import add_region_arguments, region_config
 
@@ -50,6 +52,11 @@ def register(subparsers: Any) -> None:
     p.add_argument("--mock-speed", type=float, default=1.0, metavar="X",
                    help="with --mock: simulated seconds per real second [1]; on a busy machine also relax "
                         "the F/T staleness limit, e.g. --set safety.ft_stale_s=0.1")
+    p.add_argument("--mock-scene", default="auto", metavar="auto|uniform|SEED",
+                   help="with --mock: the mock cell's contact world. auto: the table the map was made from (its "
+                        "scene.json, written by `feelit demo` and `feelit look --mock`), else a uniform surface; "
+                        "uniform: mu_s 0.50 / mu_k 0.40 everywhere; SEED: the demo's table with that seed [auto]. "
+                        "A map and a mock cell that disagree are reported before anything moves")
     g = p.add_mutually_exclusive_group()
     g.add_argument("--targets", metavar="FILE", help="TOML file of [[target]] point_m/normal entries")
     g.add_argument("--at", action="append", default=[], metavar="X,Y,Z[,NX,NY,NZ]",
@@ -86,103 +93,28 @@ def register(subparsers: Any) -> None:
     p.add_argument("--yes", action="store_true", help="do not ask for confirmation before moving")
     p.add_argument("--force", action="store_true",
                    help="hand measurements with failing quality flags to the estimator anyway")
+    s = p.add_argument_group("one session: look, plan, touch (feelit.look_touch)")
+    s.add_argument("--look", action="store_true",
+                   help="map the table first: move the arm through viewpoints (--views N or --views-file) with "
+                        "--camera, --calib and --segmenter, integrate the frames, save the map (--map-out)")
+    s.add_argument("--auto", type=int, default=None, metavar="K",
+                   help="let the planner choose K touches (the best by value of a touch, re-planned on the updated "
+                        "map after each) instead of --targets / --at")
+    s.add_argument("--camera", metavar="SPEC", help="with --look: realsense[:SERIAL], rsbag:FILE, folder:DIR or "
+                                                     "mock[:size=WxH] (with --mock)")
+    s.add_argument("--calib", metavar="camera.toml", help="with --look: from 'feelit calibrate-hand-eye'")
+    s.add_argument("--segmenter", default="none", metavar="SPEC",
+                   help="with --look: onnx:MODEL.onnx[,SIDECAR.toml], segnet or truth (mock camera only), or none")
+    from .look_session import add_view_arguments
+
+    add_view_arguments(p, prefix="probe")
     p.set_defaults(func=probe_cmd)
 
 
-def _overrides(items: list[str]) -> dict[str, str]:
-    out = {}
-    for it in items:
-        key, sep, val = it.partition("=")
-        if not sep or not key.strip():
-            raise ValueError(f"--set {it!r}: expected SECTION.KEY=VALUE")
-        out[key.strip()] = val.strip()
-    return out
-
-
-@contextlib.contextmanager
-def _hardware(args: argparse.Namespace) -> Iterator[tuple[Any, Any, Any, Any]]:
-    """(arm, ft, clock, rig-or-None), connected and started; closed on exit."""
-    from drivers import open_ft
-    from drivers.ur import URArm
-
-    rig = None
-    with contextlib.ExitStack() as stack:
-        if args.mock:
-            from mock_hw.rig import MockRig, RigConfig
-
-            if not 0.1 <= args.mock_speed <= 8:
-                raise ValueError(f"--mock-speed must be in [0.1, 8], got {args.mock_speed}")
-            rig = stack.enter_context(MockRig(RigConfig(host=args.robot or "127.0.0.2", speed=args.mock_speed)))
-            robot, ft_spec, clock = rig.robot_host, rig.ft_spec, rig.clock
-        else:
-            if not args.robot or not args.ft:
-                raise ValueError("--robot and --ft are required (or --mock for the mock cell)")
-            robot, ft_spec, clock = args.robot, args.ft, None
-        ft_kw: dict[str, Any] = {"stale_after_s": args.ft_stale_s}
-        if rig is not None and ft_spec.startswith("can:slcan:"):
-            ft_kw["sleep_after_open"] = 0  # the mock adapter does not reset on open (real ones may: keep python-can's 2 s)
-        ft = open_ft(ft_spec, clock=clock, **ft_kw)  # SpecError (exit 2) before touching the arm
-        # the RTDE watchdog: a hung, dead or disconnected client stops the arm (10 Hz on a real arm)
-        # and the controller-side force ceiling: the program halts above it whatever this client does
-        arm = URArm(robot, clock=clock, watchdog_hz=rig.watchdog_hz if rig is not None else 10.0,
+def _hardware(args: argparse.Namespace) -> Any:
+    return hardware(mock=args.mock, robot=args.robot, ft_spec=args.ft, mock_speed=args.mock_speed,
+                    world=getattr(args, "mock_world", None), ft_stale_s=args.ft_stale_s,
                     controller_force_ceiling_n=args.controller_force_ceiling_n, rt_priority=args.rt_priority)
-        stack.callback(arm.close)
-        arm.connect()
-        stack.enter_context(ft)
-        if args.rt_priority > 0 and ft.reader_native_id is not None:
-            from probe.realtime import set_rt_priority
-
-            set_rt_priority(ft.reader_native_id, args.rt_priority, "F/T reader")
-        yield arm, ft, arm.clock, rig
-
-
-def _workspace(text: str) -> dict[str, str]:
-    try:
-        v = [float(x) for x in text.split(",")]
-    except ValueError:
-        v = []
-    if len(v) != 6:
-        raise ValueError(f"--workspace {text!r}: expected six numbers X0,Y0,Z0,X1,Y1,Z1 (base frame, m)")
-    return {"safety.workspace_min_m": f"[{v[0]!r}, {v[1]!r}, {v[2]!r}]",
-            "safety.workspace_max_m": f"[{v[3]!r}, {v[4]!r}, {v[5]!r}]"}
-
-
-def _workspace_was_set(args: argparse.Namespace, cfg: Any) -> bool:
-    """True if the operator chose the workspace box (flag, --set or a config that differs from the default)."""
-    from probe.config import SafetyConfig
-
-    if args.workspace or any(o.split("=")[0].strip().startswith("safety.workspace_") for o in args.overrides):
-        return True
-    d = SafetyConfig()
-    return (tuple(cfg.safety.workspace_min_m), tuple(cfg.safety.workspace_max_m)) != (d.workspace_min_m,
-                                                                                       d.workspace_max_m)
-
-
-def _check_log_dir(log_path: Path) -> None:
-    """The log's folder must exist, or be one new level inside an existing folder (runs/ by default)."""
-    parent = log_path.parent
-    if parent.exists() and not parent.is_dir():
-        raise ValueError(f"--log {log_path}: {parent} is a file, not a folder")
-    if not parent.exists() and not parent.parent.is_dir():
-        raise ValueError(f"--log {log_path}: folder {parent.parent} does not exist (create it first)")
-
-
-@contextlib.contextmanager
-def _log_above(line: Any) -> Iterator[None]:
-    """Route the root logger's records through ``line`` (printed above the status line)."""
-    root = logging.getLogger()
-    old = list(root.handlers)
-    fmt = old[0].formatter._fmt if old and old[0].formatter is not None else "%(levelname)s %(name)s: %(message)s"
-    handler = line.log_handler(fmt=fmt)
-    for h in old:
-        root.removeHandler(h)
-    root.addHandler(handler)
-    try:
-        yield
-    finally:
-        root.removeHandler(handler)
-        for h in old:
-            root.addHandler(h)
 
 
 def probe_cmd(args: argparse.Namespace) -> int:
@@ -190,38 +122,25 @@ def probe_cmd(args: argparse.Namespace) -> int:
     from logs import SessionLog
 
     from probe.answer import table_metadata, vision_metadata
-    from probe.config import load_config
     from probe.filtering import FilteredWrenchLog
     from probe.routine import ProbeInterrupted
     from probe.signals import StopSignal, stop_signals
     from probe.session import RegionTracker, StatusLine, StatusPrinter, format_plan, run_session
     from probe.targets import check_targets, load_targets, parse_at
 
+    if args.look or args.auto is not None:
+        from .look_touch import look_touch_cmd
+
+        return look_touch_cmd(args)
+    if args.views is not None or args.views_file:
+        raise ValueError("--views / --views-file are the viewpoints of --look")
     # ---------------------------------------------------------------- checks without hardware
     if args.mock and args.ft:
         raise ValueError("--ft with --mock: the mock cell brings its own sensor (drop --ft, or drop --mock to "
                          "use the sensor)")
-    overrides = _overrides(args.overrides)
-    relaxed: dict[str, float] = {}
-    if args.mock:
-        from .demo import mock_relaxation
-
-        # the mock controller shares this host (a real one is its own computer): its state stream
-        # stalls with the host, so the staleness limits are relaxed (printed, logged)
-        relaxed = {k: v for k, v in mock_relaxation(args.mock_speed).items() if k not in overrides}
-        overrides = {**{k: (str(v).lower() if isinstance(v, bool) else repr(v)) for k, v in relaxed.items()},
-                     **overrides}
-    if args.workspace:
-        overrides.update(_workspace(args.workspace))
-    cfg = load_config(args.config, overrides, validate=False)
-    if cfg.safety.mock_cell and not args.mock:
-        raise ValueError("safety.mock_cell = true relaxes the staleness limits for the simulated cell; a real arm "
-                         "never runs with it")
-    if not args.mock and not _workspace_was_set(args, cfg):
-        raise ValueError("set the workspace box before a real arm moves: --workspace X0,Y0,Z0,X1,Y1,Z1 (base frame, "
-                         "m) or safety.workspace_min_m / workspace_max_m in --config; the default "
-                         f"{list(cfg.safety.workspace_min_m)}..{list(cfg.safety.workspace_max_m)} m holds the robot "
-                         "itself and the space below its base")
+    if args.mock_scene != "auto" and not args.mock:
+        raise ValueError(f"--mock-scene {args.mock_scene}: only with --mock (it lays out the mock cell's table)")
+    cfg, relaxed = config_from_args(args, args.mock, args.mock_speed)
     if args.targets:
         targets = load_targets(args.targets)
     else:
@@ -242,6 +161,7 @@ def probe_cmd(args: argparse.Namespace) -> int:
     smap = None
     if args.map or args.frames:
         smap = _open_map(args, table)
+    args.mock_world = mock_world(args.mock_scene, table, args.map or args.frames) if args.mock else None
     log_path = Path(args.log) if args.log else Path("runs") / time.strftime("probe-%Y%m%d-%H%M%S.mcap")
     if log_path.suffix != ".mcap":
         raise ValueError(f"--log {log_path}: the session log's name must end in .mcap")
@@ -276,10 +196,14 @@ def probe_cmd(args: argparse.Namespace) -> int:
     with stop_signals(), _log_above(line), _hardware(args) as (arm, ft, clock, rig):
         arm.check_ready()
         print(format_plan(cfg, targets, arm.info, ft.info, regions))
-        if relaxed:
-            print("mock cell: staleness limits relaxed to " + ", ".join(f"{k} = {v * 1e3:g} ms" for k, v in
-                                                                       relaxed.items() if k != "safety.mock_cell")
-                  + " (the mock controller shares this host; a real arm keeps 20 / 100 / 100 ms)")
+        world = args.mock_world
+        if world is not None:
+            print(f"mock cell: {world.describe()}")
+            if world.mismatch is not None:
+                # one line, before anything moves (and in the log's metadata below)
+                log.warning("map and mock cell disagree: %s", world.mismatch)
+        if format_relaxed(relaxed):
+            print(format_relaxed(relaxed))
         if args.dry_run:
             print("dry run: everything checked, nothing moved")
             return 0
@@ -304,6 +228,8 @@ def probe_cmd(args: argparse.Namespace) -> int:
             "mock_relaxation": {k: repr(v) for k, v in relaxed.items()} or {"none": ""},
             "material_table": table_metadata(table),
         }
+        if world is not None:
+            meta["mock_scene"] = world.metadata()
         vm = vision_metadata(getattr(smap, "vision", None))
         if vm is not None:
             meta["vision_model"] = vm
@@ -356,43 +282,12 @@ def probe_cmd(args: argparse.Namespace) -> int:
     return 0
 
 
-def _record_streams(raw_log: Any, slog: Any, arm: Any, ft: Any, cfg: Any, clock: Any) -> Any:
-    """Log the arm and F/T streams (through ``slog``, e.g. the live filter) for the rest of the
-    session, transit and answers too, and the transform tree; the recorder stops when ``raw_log``
-    closes, before its last write.  Returns the log the probe routine gets (its own stream logging
-    off: every sample is logged once, by the recorder)."""
-    from .session_log import StreamRecorder, routine_log, static_transforms
-
-    static = static_transforms(clock.monotonic_ns(), sensor_rotvec_rad=cfg.tool.sensor_rotvec_rad,
-                               sensor_frame=cfg.tool.sensor_frame)
-    raw_log.add_close_hook(StreamRecorder(slog, arm, ft, static=static).start().stop)
-    return routine_log(slog)
-
-
 def _map_out(args: argparse.Namespace) -> Path:
     if args.map_out:
         return Path(args.map_out)
     if args.map:
         return Path(args.map)
     return args.log_path.parent / f"{args.log_path.stem}-map"
-
-
-def _open_map(args: argparse.Namespace, table: Any) -> Any:
-    from estimator.map import SemanticMap
-
-    if args.map:
-        return SemanticMap.load(args.map, table)
-    from estimator.map.io import iter_frames, read_folder
-
-    smap = SemanticMap(table)
-    n = 0
-    for name, frame in iter_frames(read_folder(args.frames)):
-        smap.integrate(frame)
-        n += 1
-    if n == 0:
-        raise ValueError(f"--frames {args.frames}: no usable frame")
-    log.info("built a map from %d frames of %s", n, args.frames)
-    return smap
 
 
 def _save_map(smap: Any, args: argparse.Namespace) -> None:
