@@ -20,7 +20,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any, Iterator, Mapping
 
 import numpy as np
 
@@ -33,7 +33,7 @@ from probe.record import BELIEF_TOPIC, decoded
 from .base import Comparison, OverrideError, Recomputer, save_figure, section
 from .probe_results import cached_friction
 
-__all__ = ["RECOMPUTER", "recompute_beliefs", "plot_beliefs", "override_table", "Settings", "settings"]
+__all__ = ["RECOMPUTER", "recompute_beliefs", "plot_beliefs", "belief_figures", "touches", "override_table", "Settings", "settings"]
 
 
 def _num(overrides: Mapping[str, str], key: str) -> float | None:
@@ -125,6 +125,18 @@ def _answer(reader: Any, s: Settings, m: Any) -> RegionAnswer | str:
         return f"cannot recompute: {e}"
 
 
+def touches(n: int) -> str:
+    """``"1 touch"``, ``"3 touches"``."""
+    return f"{n} touch" if n == 1 else f"{n} touches"
+
+
+def _values(vs: Any) -> str:
+    """Up to four measured values, 3 decimals (``"0.412, 0.398 and 2 more"``)."""
+    vs = [float(v) for v in vs]
+    head = ", ".join(f"{v:.3f}" for v in vs[:4])
+    return head + (f" and {len(vs) - 4} more" if len(vs) > 4 else "")
+
+
 def recompute_beliefs(reader: Any, overrides: Mapping[str, str]) -> list[Comparison]:
     if not reader.has_topic(BELIEF_TOPIC):
         return []
@@ -136,7 +148,7 @@ def recompute_beliefs(reader: Any, overrides: Mapping[str, str]) -> list[Compari
     out: list[Comparison] = []
     for rec in decoded(reader, BELIEF_TOPIC):
         m = rec.msg
-        name = f"belief {m.region_id} after {len(m.measurements)} touch(es)"
+        name = f"belief {m.region_id} after {touches(len(m.measurements))}"
         ans = _answer(reader, s, m)
         if isinstance(ans, str):
             logged = f"E={m.property_mean[0]:.6g}" if ans.startswith("a probe") else "logged"
@@ -164,22 +176,22 @@ def recompute_beliefs(reader: Any, overrides: Mapping[str, str]) -> list[Compari
     return out
 
 
-def plot_beliefs(reader: Any, overrides: Mapping[str, str], out_dir: Path) -> list[Path]:
-    """Per logged answer: prior and posterior predictive densities of the property (the seed's
-    Fig. 6 / 9 style), the touches marked, and the class probabilities before and after.
-
-    With overrides, the recomputed prior and posterior (override table, recomputed
-    measurements, ...) are drawn dashed over the logged ones.
-    """
+def belief_figures(reader: Any, overrides: Mapping[str, str]) -> Iterator[tuple[str, Any]]:
+    """Per logged answer, ``(file name, figure)``: prior and posterior predictive densities of the
+    property (the seed's Fig. 6 / 9 style) with the measurements and the threshold, and the class
+    probabilities before and after. With overrides, the recomputed prior, posterior and
+    measurements (override table, recomputed extraction, ...) are drawn dashed beside the logged
+    ones. Each figure is laid out; the caller saves or closes it."""
     import matplotlib.pyplot as plt
 
     from estimator import RegionBelief
 
     if not reader.has_topic(BELIEF_TOPIC) or "material_table" not in reader.metadata():
-        return []
+        return
     meta = reader.metadata()
     st = settings(meta, overrides)
     table = st.logged_table
+    sym = table.symbol
     vision = vision_from_metadata(meta["vision_model"]) if "vision_model" in meta else None
     both = np.concatenate([table.mean, st.table.mean]), np.concatenate([table.std, st.table.std])
     lo = float(np.min(both[0] - 4 * both[1]))
@@ -187,7 +199,6 @@ def plot_beliefs(reader: Any, overrides: Mapping[str, str], out_dir: Path) -> li
     if table.valid_range[0] > -math.inf:
         lo = max(lo, table.valid_range[0])
     x = np.linspace(lo, hi, 600)
-    paths = []
     for n, rec in enumerate(decoded(reader, BELIEF_TOPIC)):
         m = rec.msg
         prior = RegionBelief.from_vision(table, np.asarray(m.prior_alpha), m.kappa0, m.strength, vision=vision)
@@ -198,33 +209,53 @@ def plot_beliefs(reader: Any, overrides: Mapping[str, str], out_dir: Path) -> li
             re_prior = RegionBelief.from_vision(st.table, again.prior_alpha, again.kappa0, again.strength,
                                                 vision=st.vision)
             re_post = re_prior.touch_many(np.asarray(again.measurements))
-        fig, (ax, bx) = plt.subplots(1, 2, figsize=(11, 3.8), gridspec_kw={"width_ratios": [2, 1]})
-        ax.plot(x, prior.pdf(x), label="prior (vision)", color="0.5")
-        ax.plot(x, post.pdf(x), label=f"posterior ({len(m.measurements)} touch(es))", color="C0")
-        if re_prior is not None and re_post is not None:
-            ax.plot(x, re_prior.pdf(x), label="recomputed prior (overrides)", color="0.5", ls="--")
-            ax.plot(x, re_post.pdf(x), label="recomputed posterior (overrides)", color="C1", ls="--")
-        for v in m.measurements:
-            ax.axvline(v, color="C3", lw=1, ls="--")
-        ax.axvline(m.threshold, color="k", lw=0.8, ls=":", label=f"threshold {m.threshold:g}")
-        ax.set_xlabel(f"{table.property_name} ({table.symbol})")
+        fig, (ax, bx) = plt.subplots(1, 2, figsize=(11, 4.2), gridspec_kw={"width_ratios": [2, 1]})
+        ax.plot(x, prior.pdf(x), gid="prior", label="prior (vision)", color="0.5")
+        ax.plot(x, post.pdf(x), gid="posterior", label=f"posterior ({touches(len(m.measurements))})", color="C0")
+        for i, v in enumerate(m.measurements):
+            ax.axvline(v, color="C3", lw=1, ls="--", gid="measurement", label=(f"measured {sym}: {_values(m.measurements)}"
+                                                            if i == 0 else None))
+        if re_prior is not None and re_post is not None and isinstance(again, RegionAnswer):
+            re_prior_pdf = re_prior.pdf(x)
+            if not np.array_equal(re_prior_pdf, prior.pdf(x)):  # e.g. another table; else it hides under the prior
+                ax.plot(x, re_prior_pdf, label="recomputed prior (--set)", color="0.5", ls="--")
+            ax.plot(x, re_post.pdf(x), gid="recomputed posterior", label=f"recomputed posterior ({touches(len(again.measurements))})",
+                    color="C1", ls="--")
+            same = tuple(again.measurements) == tuple(m.measurements)
+            for i, v in enumerate(again.measurements):
+                ax.axvline(v, color="C1", lw=1.4, ls=":", gid="recomputed measurement", label=(
+                    f"recomputed {sym}: {_values(again.measurements)}" + (" (= logged)" if same else "")
+                    if i == 0 else None))
+        ax.axvline(m.threshold, color="k", lw=0.8, ls=":", label=f"threshold {sym} = {m.threshold:g}")
+        ax.set_xlabel(f"{table.property_name} ({sym})")
         ax.set_ylabel("density")
-        ax.legend(fontsize=8)
-        title = f"region {m.region_id}: E={post.mean():.3f} sd={post.std():.3f}"
+        ax.legend(fontsize=8, loc="best")
+        title = (f"region {m.region_id}, {touches(len(m.measurements))}: E[{sym}] = {post.mean():.3f}, "
+                 f"sd {post.std():.3f}, P({sym} < {m.threshold:g}) = {m.prob_below:.2f}")
         if re_post is not None:
-            title += f"; recomputed E={re_post.mean():.3f} sd={re_post.std():.3f}"
+            title += (f"\nrecomputed (--set): E[{sym}] = {re_post.mean():.3f}, sd {re_post.std():.3f}, "
+                      f"P({sym} < {again.threshold:g}) = {again.prob_below:.2f}")
+        elif isinstance(again, str):
+            title += f"\nrecomputed (--set): {again}"
         ax.set_title(title, fontsize=9)
         idx = np.arange(table.k)
         w = 0.27 if re_post is not None else 0.4
-        bx.bar(idx - w / 2 * (2 if re_post is not None else 1), prior.class_probs(), w, label="prior", color="0.6")
+        bx.bar(idx - w / 2 * (2 if re_post is not None else 1), prior.class_probs(), w, label="prior (vision)",
+               color="0.6")
         bx.bar(idx + (0 if re_post is not None else w / 2), post.class_probs(), w, label="posterior", color="C0")
         if re_post is not None:
-            bx.bar(idx + w, re_post.class_probs(), w, label="recomputed", color="C1")
+            bx.bar(idx + w, re_post.class_probs(), w, label="recomputed posterior", color="C1")
         bx.set_xticks(idx, table.names, rotation=45, ha="right", fontsize=8)
         bx.set_ylim(0, 1)
+        bx.set_ylabel("class probability")
         bx.legend(fontsize=8)
-        paths.append(save_figure(fig, out_dir / f"belief_{n}_{m.region_id or 'region'}.png"))
-    return paths
+        fig.tight_layout()
+        yield f"belief_{n}_{m.region_id or 'region'}.png", fig
+
+
+def plot_beliefs(reader: Any, overrides: Mapping[str, str], out_dir: Path) -> list[Path]:
+    """PNG per logged answer (``belief_<n>_<region>.png``): the figures of :func:`belief_figures`."""
+    return [save_figure(fig, out_dir / name) for name, fig in belief_figures(reader, overrides)]
 
 
 def check_overrides(reader: Any, overrides: Mapping[str, str]) -> None:

@@ -23,8 +23,9 @@ from __future__ import annotations
 
 import math
 import weakref
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any, Mapping, Sequence
 
 import numpy as np
 
@@ -35,7 +36,8 @@ from probe.record import (FRICTION_TOPIC, METADATA_PREFIX, decoded, RESULT_TOPIC
 
 from .base import Comparison, OverrideError, Recomputer, save_figure, section
 
-__all__ = ["RESULT_RECOMPUTER", "FRICTION_RECOMPUTER", "TRACES", "recompute_probe_results",
+__all__ = ["RESULT_RECOMPUTER", "FRICTION_RECOMPUTER", "TRACES", "ProbeTrace", "probe_traces", "probe_trace_figure",
+           "recompute_probe_results",
            "recompute_friction_samples", "friction_from_log", "cached_friction", "compare_friction_samples",
            "plot_probe_traces"]
 
@@ -224,45 +226,223 @@ def _probe_phases(reader: Any, topic: str) -> dict[int, list[tuple[str, int, int
     return out
 
 
-def plot_probe_traces(reader: Any, overrides: Mapping[str, str], out_dir: Path) -> list[Path]:
-    """PNG per probe from its logged friction samples: Fn and Ft (N) and mu over time, phases shaded."""
-    import matplotlib.pyplot as plt
+@dataclass(frozen=True)
+class ProbeTrace:
+    """What one probe's trace figure draws. Times in host ns; forces N; coefficients dimensionless.
 
-    fr_topics = [t for t, i in reader.topics.items() if i.ros_type == "feelit_msgs/msg/FrictionSample"]
+    ``source`` says where the arrays come from: the extraction recomputed over the whole probe
+    window (``FrictionResult``: zero-phase filtered Fn and tangential magnitude Ft, mu where Fn is
+    at least half the target), or, for a probe without a complete record (aborted before its motion
+    finished), the logged ``/probe/friction`` samples of the drag alone.
+    """
+
+    probe_id: int
+    t_ns: np.ndarray
+    fn_n: np.ndarray
+    ft_n: np.ndarray
+    mu: np.ndarray
+    source: str
+    phases: tuple[tuple[str, int, int], ...] = ()
+    mu_static: float = math.nan
+    mu_static_sd: float = math.nan
+    mu_kinetic: float = math.nan
+    mu_kinetic_se: float = math.nan
+    slip_onset_ns: int = -1
+    #: first and last steady-sliding sample (the kinetic window), host ns; None without one
+    steady_ns: tuple[int, int] | None = None
+    n_kinetic: int = 0
+    measurement_kind: str = ""
+    target_force_n: float = math.nan
+    cutoff_hz: float = math.nan
+    verdict: str = ""
+    region_id: str = ""
+
+
+def _trace_from_result(pid: int, f: FrictionResult, cfg: ProbeConfig, phases: tuple[tuple[str, int, int], ...],
+                       note: str, region_id: str) -> ProbeTrace:
+    steady = np.flatnonzero(f.phase == Phase.STEADY)
+    if f.ok:
+        verdict = "accepted"
+    else:
+        verdict = ("withheld: " if f.measurement is None else "forced: ") + "; ".join(f.reasons)
+    return ProbeTrace(
+        pid, f.t_ns, f.fn_n, f.ft_n, f.mu, f"recomputed from the raw wrench and arm streams{note}", phases,
+        f.mu_static, f.mu_static_sd, f.mu_kinetic, f.mu_kinetic_se, f.slip_onset_ns,
+        (int(f.t_ns[steady[0]]), int(f.t_ns[steady[-1]])) if len(steady) else None, f.n_kinetic,
+        f.measurement_kind, cfg.load.target_force_n, cfg.filter.cutoff_hz, verdict, region_id)
+
+
+def probe_traces(reader: Any, overrides: Mapping[str, str]) -> list[ProbeTrace]:
+    """One :class:`ProbeTrace` per probe of the log: recomputed over the whole probe (with the
+    ``probe.*`` overrides) where its record allows, else its logged friction samples; phases from
+    every ``ProbeEvent`` topic."""
+    sets = section(overrides, "probe.")
     ev_topics = [t for t, i in reader.topics.items() if i.ros_type == "feelit_msgs/msg/ProbeEvent"]
-    parts = [friction_sample_arrays(reader, t) for t in fr_topics]
-    fr = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]} if parts else {}
     phases: dict[int, list[tuple[str, int, int]]] = {}
     for t in ev_topics:
         for k, v in _probe_phases(reader, t).items():
             phases.setdefault(k, []).extend(v)
-    paths = []
+
+    def ph(pid: int) -> tuple[tuple[str, int, int], ...]:
+        return tuple(sorted(phases.get(pid, []), key=lambda x: x[1]))
+
+    out: dict[int, ProbeTrace] = {}
+    for pid in logged_probe_ids(reader):
+        rec = read_probe_record(reader, pid)
+        if not rec.complete:
+            continue
+        _, cfg = _configs(reader, pid, sets)
+        note = "" if not sets else " with --set " + ", ".join(f"probe.{k}={v}" for k, v in sorted(sets.items()))
+        out[pid] = _trace_from_result(pid, cached_friction(reader, pid, sets or None), cfg, ph(pid), note,
+                                      rec.target.region_id)
+    fr_topics = [t for t, i in reader.topics.items() if i.ros_type == "feelit_msgs/msg/FrictionSample"]
+    parts = [friction_sample_arrays(reader, t) for t in fr_topics]
+    fr = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]} if parts else {}
     for pid in (np.unique(fr["probe_id"]).tolist() if fr else []):
+        if pid in out:
+            continue
         sel = np.flatnonzero(fr["probe_id"] == pid)
         sel = sel[np.argsort(fr["stamp_ns"][sel], kind="stable")]
-        ns = fr["stamp_ns"][sel]
-        ph = sorted(phases.get(pid, []), key=lambda x: x[1])
-        t0 = min([int(ns[0])] + [p[1] for p in ph])
-        t = (ns - t0) * 1e-9
-        fig, (a1, a2) = plt.subplots(2, 1, sharex=True, figsize=(9, 6))
-        a1.plot(t, fr["normal_force_n"][sel], lw=1, label="Fn")
-        a1.plot(t, fr["tangential_force_n"][sel], lw=1, label="Ft")
-        a2.plot(t, fr["mu"][sel], lw=1, color="k", label="mu = Ft/Fn")
-        for name, b, e in ph:
-            for ax in (a1, a2):
-                ax.axvspan((b - t0) * 1e-9, (e - t0) * 1e-9, color=_PHASE_COLORS.get(name, "#f5f5f5"), alpha=0.6,
-                           lw=0)
-            a1.text((b - t0) * 1e-9, 1.01, name, transform=a1.get_xaxis_transform(), fontsize=7)
-        a1.set_ylabel("force [N]")
-        a1.legend(loc="upper right", fontsize=8)
-        a2.set_ylabel("mu")
-        a2.set_xlabel("time since probe start [s]")
-        a1.set_title(f"probe {pid}: logged friction samples, phases from {', '.join(ev_topics) or 'no events'}",
-                     fontsize=9, pad=14)
-        paths.append(save_figure(fig, out_dir / f"probe_{pid}_traces.png"))
-    return paths
+        out[pid] = ProbeTrace(int(pid), fr["stamp_ns"][sel], fr["normal_force_n"][sel], fr["tangential_force_n"][sel],
+                              fr["mu"][sel], "logged friction samples (the drag only: no complete probe record)",
+                              ph(pid))
+    return [out[k] for k in sorted(out)]
 
 
+def _stagger(extents: Sequence[tuple[float, float]], pad: float) -> list[int]:
+    """Row per label so that no two labels of a row overlap: ``extents`` are (left, right) in one
+    unit (pixels), ``pad`` the least gap; greedy, the lowest free row, in the order given."""
+    ends: list[float] = []
+    rows = []
+    for x0, x1 in extents:
+        for r, end in enumerate(ends):
+            if x0 >= end + pad:
+                ends[r] = x1
+                rows.append(r)
+                break
+        else:
+            ends.append(x1)
+            rows.append(len(ends) - 1)
+    return rows
+
+
+def _phase_strip(ax: Any, spans: Sequence[tuple[str, float, float]]) -> list[Any]:
+    """Coloured phase spans (``(name, start s, end s)``) on the strip axes ``ax`` with their names,
+    staggered in rows so that no two names overlap (measured with the figure's renderer: lay the
+    figure out first) and kept inside the axes. Returns the name texts."""
+    fig = ax.figure
+    texts = []
+    for name, b, e in spans:
+        ax.axvspan(b, e, color=_PHASE_COLORS.get(name, "#f5f5f5"), lw=0)
+        texts.append(ax.text((b + e) / 2, 0.5, name, ha="center", va="center", fontsize=8, clip_on=False,
+                             gid="phase"))
+    if not texts:
+        return texts
+    renderer = fig.canvas.get_renderer()
+    box = ax.get_window_extent(renderer)
+    inv = ax.transData.inverted()
+    ext = []
+    for tx in texts:
+        bb = tx.get_window_extent(renderer)
+        shift = max(0.0, box.x0 + 2 - bb.x0) - max(0.0, bb.x1 - (box.x1 - 2))  # keep it inside the axes
+        if shift:
+            x_px = ax.transData.transform((tx.get_position()[0], 0))[0] + shift
+            tx.set_x(float(inv.transform((x_px, 0))[0]))
+        ext.append((bb.x0 + shift, bb.x1 + shift))
+    order = sorted(range(len(texts)), key=lambda i: ext[i][0])
+    rows_sorted = _stagger([ext[i] for i in order], pad=6.0)
+    rows = [0] * len(texts)
+    for i, r in zip(order, rows_sorted):
+        rows[i] = r
+    n_rows = max(rows) + 1
+    ax.set_ylim(0, n_rows)
+    for tx, r in zip(texts, rows):
+        tx.set_y(n_rows - r - 0.5)
+    return texts
+
+
+def _pm(v: float, sd: float) -> str:
+    """``v +- sd`` with the sd to two significant digits and ``v`` to the same decimals (at least 3)."""
+    if not math.isfinite(sd) or sd <= 0:
+        return f"{v:.3f}"
+    dec = max(3, 1 - math.floor(math.log10(sd)))
+    return f"{v:.{dec}f} \u00b1 {sd:.{dec}f}"
+
+
+def probe_trace_figure(tr: ProbeTrace) -> Any:
+    """The figure of one probe: a phase strip, Fn and Ft over the whole probe, and mu with mu_s
+    (at the slip onset) and mu_k (over the steady-sliding window) marked. Laid out; the caller
+    saves or closes it (:func:`probe.replay.base.save_figure`)."""
+    import matplotlib.pyplot as plt
+
+    ends = ([int(tr.t_ns[0]), int(tr.t_ns[-1])] if len(tr.t_ns) else []) + [v for p in tr.phases for v in p[1:]]
+    if not ends:
+        raise ValueError(f"probe {tr.probe_id}: no samples and no phases to plot")
+    t0, t1 = min(ends), max(ends)
+
+    def s(ns: Any) -> Any:  # host ns -> s since the probe's start (int64 difference first: no rounding)
+        return (np.asarray(ns, dtype=np.int64) - t0) * 1e-9
+
+    t = s(tr.t_ns)
+    fig, (sx, a1, a2) = plt.subplots(3, 1, sharex=True, figsize=(11, 6.4),
+                                     gridspec_kw={"height_ratios": [0.5, 3, 2.2]})
+    spans = [(name, float(s(b)), float(s(e))) for name, b, e in tr.phases]
+    for name, b, e in spans:
+        for ax in (a1, a2):
+            ax.axvspan(b, e, color=_PHASE_COLORS.get(name, "#f5f5f5"), alpha=0.45, lw=0)
+    filt = f", {tr.cutoff_hz:g} Hz low-pass" if math.isfinite(tr.cutoff_hz) else ""
+    a1.plot(t, tr.fn_n, lw=1.1, color="C0", gid="Fn", label=f"Fn (normal{filt})")
+    a1.plot(t, tr.ft_n, lw=1.1, color="C1", gid="Ft", label="Ft (tangential magnitude)")
+    has_target = math.isfinite(tr.target_force_n)
+    if has_target:
+        a1.axhline(tr.target_force_n, color="0.35", lw=0.8, ls=":", label=f"target Fn {tr.target_force_n:g} N")
+    a2.plot(t, tr.mu, lw=1.0, color="k", gid="mu",
+            label=f"mu = Ft / Fn (Fn \u2265 {0.5 * tr.target_force_n:g} N)" if has_target else "mu = Ft / Fn")
+    if tr.slip_onset_ns >= 0:
+        ts = float(s(tr.slip_onset_ns))
+        for ax in (a1, a2):
+            ax.axvline(ts, color="C3", lw=0.9, ls="--", gid="slip onset", label="slip onset" if ax is a1 else None)
+        if math.isfinite(tr.mu_static):
+            a2.plot([ts], [tr.mu_static], marker="v", ms=9, color="C3", ls="none", gid="mu_s",
+                    label=f"mu_s = {_pm(tr.mu_static, tr.mu_static_sd)} (peak at slip)"
+                          + ("\n= the measurement" if tr.measurement_kind == "static" else ""))
+    if tr.steady_ns is not None and math.isfinite(tr.mu_kinetic):
+        k0, k1 = (float(v) for v in s(tr.steady_ns))
+        a2.plot([k0, k1], [tr.mu_kinetic] * 2, color="C2", lw=3, solid_capstyle="butt", gid="mu_k",
+                label=f"mu_k = {_pm(tr.mu_kinetic, tr.mu_kinetic_se)} (median,\nsteady sliding, {tr.n_kinetic} samples)"
+                      + ("\n= the measurement" if tr.measurement_kind == "kinetic" else ""))
+    finite = tr.mu[np.isfinite(tr.mu)]
+    marks = [v for v in (tr.mu_static, tr.mu_kinetic) if math.isfinite(v)]
+    # scaled to the coefficients where there are any (Ft / Fn spikes while Fn falls at unload are
+    # no friction), else to the 99.5th percentile of the trace
+    if marks:
+        top = 1.5 * max(marks)
+    else:
+        top = 1.25 * max([0.1] + ([float(np.percentile(finite, 99.5))] if len(finite) else []))
+    a2.set_ylim(min(0.0, float(finite.min()) if len(finite) else 0.0), top)
+    a1.set_ylabel("force [N]")
+    a2.set_ylabel("mu")
+    a2.set_xlabel("time since probe start [s]")
+    for ax in (a1, a2):
+        ax.legend(loc="upper left", bbox_to_anchor=(1.005, 1.0), fontsize=8, frameon=False)
+    sx.set_xlim(0.0, max(float(s(t1)), 1e-3))
+    sx.set_yticks([])
+    sx.tick_params(axis="x", length=0)
+    for side in ("top", "right", "left"):
+        sx.spines[side].set_visible(False)
+    verdict = tr.verdict if len(tr.verdict) <= 130 else tr.verdict[:127] + "..."
+    title = (f"probe {tr.probe_id}" + (f", region {tr.region_id}" if tr.region_id else "")
+             + (f" ({verdict})" if verdict else "") + f": {tr.source}")
+    sx.set_title(title, fontsize=9, loc="left")
+    fig.tight_layout()
+    _phase_strip(sx, spans)
+    return fig
+
+
+def plot_probe_traces(reader: Any, overrides: Mapping[str, str], out_dir: Path) -> list[Path]:
+    """PNG per probe (``probe_<id>_traces.png``): :func:`probe_trace_figure` of each :func:`probe_traces`."""
+    return [save_figure(probe_trace_figure(tr), out_dir / f"probe_{tr.probe_id}_traces.png")
+            for tr in probe_traces(reader, overrides)]
 
 
 def _no_comparisons(reader: Any, overrides: Mapping[str, str]) -> list[Comparison]:

@@ -129,8 +129,21 @@ def recompute_filtered_wrench(reader: Any, overrides: Mapping[str, str]) -> list
     return out
 
 
+def _gapped(t_s: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(t, y)`` with a NaN after every gap longer than 5 median sample periods, so that a plotted
+    line breaks where the stream had no samples instead of joining them with a straight segment."""
+    if len(t_s) < 3:
+        return t_s, y
+    dt = np.diff(t_s)
+    gaps = np.flatnonzero(dt > 5 * float(np.median(dt))) + 1
+    if not len(gaps):
+        return t_s, y
+    return np.insert(t_s.astype(np.float64), gaps, np.nan), np.insert(y.astype(np.float64), gaps, np.nan)
+
+
 def plot_filtered_wrench(reader: Any, overrides: Mapping[str, str], out_dir: Path) -> list[Path]:
-    """PNG per filtered stream: raw, logged filtered and recomputed Fx/Fy/Fz over time."""
+    """PNG per filtered stream: raw, logged filtered and recomputed Fx/Fy/Fz over time (lines break at
+    gaps in the stream)."""
     import matplotlib.pyplot as plt
 
     paths = []
@@ -143,17 +156,20 @@ def plot_filtered_wrench(reader: Any, overrides: Mapping[str, str], out_dir: Pat
         t0 = raw["host_ns"][0]
         step = max(1, len(raw["seq"]) // 20000)  # keep the PNG light
         t = (raw["host_ns"][::step] - t0) * 1e-9
-        fig, axes = plt.subplots(3, 1, sharex=True, figsize=(10, 7))
+        fig, axes = plt.subplots(3, 1, sharex=True, figsize=(11, 7))
         lg = reader.wrench(topic) if logged_cfg is not None and reader.has_topic(topic) else None
         for i, ax in enumerate(axes):
             k = _AXES[i]
-            ax.plot(t, raw["wrench"][::step, i], color="0.75", lw=0.6, label="raw")
+            ax.plot(*_gapped(t, raw["wrench"][::step, i]), color="0.75", lw=0.6, label=f"raw {cfg.source_topic}")
             if lg is not None and len(lg):
-                ax.plot((lg["host_ns"][::step] - t0) * 1e-9, lg[k][::step], lw=1.2, label="logged filtered")
-            ax.plot(t, y[::step, i], lw=0.8, ls="--", label="recomputed")
+                # wide and light under the recomputed line: both stay visible where they agree
+                ax.plot(*_gapped((lg["host_ns"][::step] - t0) * 1e-9, lg[k][::step]), lw=2.4, color="C0", alpha=0.55,
+                        label=f"logged {topic} (live)")
+            ax.plot(*_gapped(t, y[::step, i]), lw=0.8, ls="--", color="C1", label="recomputed by replay")
             ax.set_ylabel(f"{k} [N]")
-        axes[0].set_title(f"{topic}: {cfg.cutoff_hz:g} Hz low-pass, order {cfg.order}")
-        axes[0].legend(loc="upper right", fontsize=8)
+        axes[0].set_title(f"{topic}: {cfg.cutoff_hz:g} Hz Butterworth low-pass, order {cfg.order}, of "
+                          f"{cfg.source_topic} (sensor frame, bias and tool weight included)", fontsize=10)
+        axes[0].legend(loc="upper left", bbox_to_anchor=(1.005, 1.0), fontsize=8, frameon=False)
         axes[-1].set_xlabel("time since first sample [s]")
         paths.append(save_figure(fig, out_dir / f"filter_{topic.strip('/').replace('/', '_')}.png"))
     return paths

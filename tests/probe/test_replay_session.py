@@ -279,3 +279,160 @@ def test_out_writes_trace_and_belief_density_plots(session, tmp_path, capsys):
         rep = run_replay(reader, {"estimator.table": str(_shifted_table(tmp_path, 0.1))}, out2, recomputers=[BELIEFS])
     assert sorted(p.name for p in rep.plots) == ["belief_0_a.png", "belief_1_a.png"]
     assert _near(_rgb(out2 / "belief_1_a.png"), C1) > 100
+
+
+# ----------------------------------------------------------------------------- figure contents
+# The figures are inspected as matplotlib objects (lines found by their gid, legend texts), not as pixels.
+
+def _by_gid(ax, gid):
+    return [a for a in ax.get_children() if a.get_gid() == gid]
+
+
+def _legend(ax):
+    return [t.get_text() for t in ax.get_legend().get_texts()]
+
+
+def _overlaps(boxes):
+    """Pairs of display-space bounding boxes that intersect."""
+    return [(i, j) for i in range(len(boxes)) for j in range(i + 1, len(boxes)) if boxes[i].overlaps(boxes[j])]
+
+
+def test_the_trace_figure_draws_the_whole_probe_and_marks_mu_s_and_mu_k(session):
+    import matplotlib.pyplot as plt
+
+    from logs import messages as M
+    from probe.replay.probe_results import probe_trace_figure, probe_traces
+
+    path, _ = session
+    with open_log(path) as reader:
+        traces = probe_traces(reader, {})
+        logged = {m.msg.probe_id: m.msg for m in reader.messages("/probe/result") if isinstance(m.msg, M.ProbeResult)}
+        drag_samples = friction_sample_arrays(reader)
+    assert [tr.probe_id for tr in traces] == [2, 3]  # probes 0 and 1 aborted before they touched
+    for tr in traces:
+        fig = probe_trace_figure(tr)
+        try:
+            strip, forces, mus = fig.axes[:3]
+            phases = {name: (b, e) for name, b, e in tr.phases}
+            t0 = min(b for b, _ in phases.values())
+            slide = tuple((v - t0) * 1e-9 for v in phases["slide"])
+            (fn,) = _by_gid(forces, "Fn")
+            x = fn.get_xdata()
+            # Fn over the whole probe (approach to the final tare), not only the logged drag samples
+            n_drag = int(np.count_nonzero(drag_samples["probe_id"] == tr.probe_id))
+            assert len(x) > 2 * n_drag
+            assert x[0] < (phases["tare"][1] - t0) * 1e-9 and x[-1] > (phases["retract"][0] - t0) * 1e-9
+            in_approach = x < (phases["approach"][1] - t0) * 1e-9
+            assert in_approach.any() and np.all(np.abs(fn.get_ydata()[in_approach]) < 2.0)  # in the air: ~0 N
+            # mu_s: one marker at the slip onset, inside the slide, at the live result's mu_static
+            (ms,) = _by_gid(mus, "mu_s")
+            (xs,), (ys,) = ms.get_xdata(), ms.get_ydata()
+            assert ys == logged[tr.probe_id].mu_static and slide[0] < xs < slide[1]
+            # mu_k: a level at the live result's mu_kinetic over the steady window, after the slip
+            (mk,) = _by_gid(mus, "mu_k")
+            k0, k1 = mk.get_xdata()
+            assert list(mk.get_ydata()) == [logged[tr.probe_id].mu_kinetic] * 2
+            assert xs < k0 < k1 <= slide[1] + 1e-9
+            # the mu trace over that window sits on the level: |Ft| / Fn vs the median of the signed
+            # ratio differ by the cross-track force and the median's spread (the rig's noise is 0.5 N
+            # on 10 N, filtered at 10 Hz: well under 0.01)
+            (mu,) = _by_gid(mus, "mu")
+            w = (mu.get_xdata() >= k0) & (mu.get_xdata() <= k1)
+            assert abs(float(np.nanmedian(mu.get_ydata()[w])) - logged[tr.probe_id].mu_kinetic) < 0.01
+            f_leg, mu_leg = _legend(forces), _legend(mus)
+            assert f_leg[0].startswith("Fn (normal") and f_leg[1].startswith("Ft (tangential") and "slip onset" in f_leg
+            assert mu_leg[0].startswith("mu = Ft / Fn")
+            assert any(t.startswith(f"mu_s = {logged[tr.probe_id].mu_static:.3f}") for t in mu_leg), mu_leg
+            assert any(t.startswith(f"mu_k = {logged[tr.probe_id].mu_kinetic:.3f}") for t in mu_leg), mu_leg
+            labels = _by_gid(strip, "phase")
+            assert sorted(t.get_text() for t in labels) == sorted(name for name, _, _ in tr.phases)
+            renderer = fig.canvas.get_renderer()
+            assert not _overlaps([t.get_window_extent(renderer) for t in labels])
+        finally:
+            plt.close(fig)
+
+
+def test_phase_labels_are_staggered_so_they_never_overlap():
+    """Seven phases, four of them a few ms long (the old labels sat at each phase's start, on one
+    line: "preload" over "slide", "unload" over "retract")."""
+    import matplotlib.pyplot as plt
+
+    from probe.replay.probe_results import ProbeTrace, probe_trace_figure
+
+    ms = 10**6
+    bounds = [("approach", 0, 3000), ("tare", 3000, 3010), ("contact", 3010, 3020), ("preload", 3020, 3030),
+              ("slide", 3030, 6000), ("unload", 6000, 6005), ("retract", 6005, 6010)]
+    t = np.arange(0, 6010, 1) * ms
+    tr = ProbeTrace(7, t, np.full(len(t), 10.0), np.full(len(t), 3.0), np.full(len(t), 0.3), "test",
+                    tuple((n, b * ms, e * ms) for n, b, e in bounds))
+    fig = probe_trace_figure(tr)
+    try:
+        strip = fig.axes[0]
+        labels = _by_gid(strip, "phase")
+        renderer = fig.canvas.get_renderer()
+        boxes = [t.get_window_extent(renderer) for t in labels]
+        assert len(labels) == 7 and not _overlaps(boxes)
+        assert len({round(t.get_position()[1], 6) for t in labels}) > 1  # they needed more than one row
+        ax_box = strip.get_window_extent(renderer)
+        assert all(ax_box.x0 <= b.x0 and b.x1 <= ax_box.x1 and ax_box.y0 <= b.y0 and b.y1 <= ax_box.y1
+                   for b in boxes)
+        # each label still sits over its own phase, or as near as the axes allow
+        centres = [strip.transData.inverted().transform(((b.x0 + b.x1) / 2, 0))[0] for b in boxes]
+        by_name = {t.get_text(): c for t, c in zip(labels, centres)}
+        assert 3.0 <= by_name["tare"] <= 3.2 and by_name["approach"] < 3.0 and by_name["slide"] > 3.03
+    finally:
+        plt.close(fig)
+
+
+def test_belief_legends_name_the_measurements_and_count_touches(session):
+    import matplotlib.pyplot as plt
+
+    from probe.replay.beliefs import belief_figures
+
+    path, _ = session
+    with open_log(path) as reader:
+        msgs = [m.msg for m in reader.messages(BELIEF_TOPIC)]
+        figs = list(belief_figures(reader, {}))
+        rows = run_replay(reader, {}, recomputers=[BELIEFS]).comparisons
+    try:
+        assert [r.name for r in rows] == ["belief a after 1 touch", "belief a after 2 touches"]
+        for (name, fig), m, n in zip(figs, msgs, ("1 touch", "2 touches")):
+            ax = fig.axes[0]
+            leg = _legend(ax)
+            assert f"posterior ({n})" in leg and not any("touch(es)" in t for t in leg), leg
+            assert f"measured mu: {', '.join(f'{v:.3f}' for v in m.measurements)}" in leg, leg
+            assert sorted(ln.get_xdata()[0] for ln in _by_gid(ax, "measurement")) == sorted(m.measurements)
+            assert not _by_gid(ax, "recomputed measurement") and not _by_gid(ax, "recomputed posterior")
+    finally:
+        for _, fig in figs:
+            plt.close(fig)
+
+
+def test_with_set_the_recomputed_measurement_is_drawn_beside_the_logged_one(session):
+    """``probe.extraction.measurement=kinetic``: each touch becomes its probe's kinetic coefficient,
+    which the live session logged in /probe/result (an independent record of the same value)."""
+    import matplotlib.pyplot as plt
+
+    from logs import messages as M
+    from probe.replay.beliefs import belief_figures
+
+    path, _ = session
+    with open_log(path) as reader:
+        kinetic = {m.msg.probe_id: m.msg.mu_kinetic for m in reader.messages("/probe/result")
+                   if isinstance(m.msg, M.ProbeResult)}
+        msgs = [m.msg for m in reader.messages(BELIEF_TOPIC)]
+        figs = list(belief_figures(reader, {"probe.extraction.measurement": "kinetic"}))
+    try:
+        assert len(figs) == len(msgs) == 2
+        for (_, fig), m in zip(figs, msgs):
+            ax = fig.axes[0]
+            want = sorted(kinetic[p] for p in m.probe_ids)
+            assert want != sorted(m.measurements)  # the override changes the measurement (mu_k < mu_s here)
+            assert sorted(ln.get_xdata()[0] for ln in _by_gid(ax, "recomputed measurement")) == want
+            assert sorted(ln.get_xdata()[0] for ln in _by_gid(ax, "measurement")) == sorted(m.measurements)
+            leg = _legend(ax)
+            assert f"recomputed mu: {', '.join(f'{v:.3f}' for v in (kinetic[p] for p in m.probe_ids))}" in leg, leg
+            assert _by_gid(ax, "recomputed posterior") and "recomputed (--set)" in ax.get_title()
+    finally:
+        for _, fig in figs:
+            plt.close(fig)
