@@ -31,7 +31,11 @@ def register(subparsers: Any) -> None:
     p.add_argument("--check", action="store_true",
                    help="exit 1 if a recomputed result differs from the logged one (differences caused by "
                         "--set overrides do not count)")
-    p.add_argument("--out", type=Path, metavar="DIR", help="write PNG plots into DIR")
+    p.add_argument("--out", type=Path, metavar="DIR",
+                   help="write PNG figures into DIR: probe_<id>_traces.png (Fn, Ft and mu over each probe, its "
+                        "phases, mu_s and mu_k marked), belief_<n>_<region>.png (prior and posterior of each logged "
+                        "answer; with --set the recomputed ones beside them) and filter_<topic>.png (raw, logged "
+                        "and recomputed filtered wrench)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--json", action="store_true", help="print the comparisons as JSON (every detail)")
     p.set_defaults(func=_cmd_replay)

@@ -287,9 +287,11 @@ def probe_traces(reader: Any, overrides: Mapping[str, str]) -> list[ProbeTrace]:
         return tuple(sorted(phases.get(pid, []), key=lambda x: x[1]))
 
     out: dict[int, ProbeTrace] = {}
+    aborted: dict[int, tuple[str, str]] = {}  # probe id -> (abort reason, region) of an incomplete record
     for pid in logged_probe_ids(reader):
         rec = read_probe_record(reader, pid)
         if not rec.complete:
+            aborted[pid] = (rec.aborted, rec.target.region_id)
             continue
         _, cfg = _configs(reader, pid, sets)
         note = "" if not sets else " with --set " + ", ".join(f"probe.{k}={v}" for k, v in sorted(sets.items()))
@@ -303,9 +305,10 @@ def probe_traces(reader: Any, overrides: Mapping[str, str]) -> list[ProbeTrace]:
             continue
         sel = np.flatnonzero(fr["probe_id"] == pid)
         sel = sel[np.argsort(fr["stamp_ns"][sel], kind="stable")]
+        why, region = aborted.get(pid, ("", ""))
         out[pid] = ProbeTrace(int(pid), fr["stamp_ns"][sel], fr["normal_force_n"][sel], fr["tangential_force_n"][sel],
                               fr["mu"][sel], "logged friction samples (the drag only: no complete probe record)",
-                              ph(pid))
+                              ph(pid), verdict=f"aborted: {why}" if why else "", region_id=region)
     return [out[k] for k in sorted(out)]
 
 
@@ -393,6 +396,7 @@ def probe_trace_figure(tr: ProbeTrace) -> Any:
     filt = f", {tr.cutoff_hz:g} Hz low-pass" if math.isfinite(tr.cutoff_hz) else ""
     a1.plot(t, tr.fn_n, lw=1.1, color="C0", gid="Fn", label=f"Fn (normal{filt})")
     a1.plot(t, tr.ft_n, lw=1.1, color="C1", gid="Ft", label="Ft (tangential magnitude)")
+    a1.axhline(0.0, color="0.6", lw=0.6)  # the zero of force, always in view
     has_target = math.isfinite(tr.target_force_n)
     if has_target:
         a1.axhline(tr.target_force_n, color="0.35", lw=0.8, ls=":", label=f"target Fn {tr.target_force_n:g} N")
