@@ -22,6 +22,7 @@ the comparisons are then marked overridden.
 from __future__ import annotations
 
 import math
+import textwrap
 import weakref
 from dataclasses import dataclass
 from pathlib import Path
@@ -434,10 +435,10 @@ def probe_trace_figure(tr: ProbeTrace) -> Any:
     sx.tick_params(axis="x", length=0)
     for side in ("top", "right", "left"):
         sx.spines[side].set_visible(False)
-    verdict = tr.verdict if len(tr.verdict) <= 130 else tr.verdict[:127] + "..."
     title = (f"probe {tr.probe_id}" + (f", region {tr.region_id}" if tr.region_id else "")
-             + (f" ({verdict})" if verdict else "") + f": {tr.source}")
-    sx.set_title(title, fontsize=9, loc="left")
+             + (f" ({tr.verdict})" if tr.verdict else "") + f": {tr.source}")
+    lines = textwrap.wrap(title, 150)  # the figure's width at 9 pt; at most three lines
+    sx.set_title("\n".join(lines[:3]) + (" ..." if len(lines) > 3 else ""), fontsize=9, loc="left")
     fig.tight_layout()
     _phase_strip(sx, spans)
     return fig
