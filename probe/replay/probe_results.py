@@ -31,7 +31,7 @@ from typing import Any, Mapping, Sequence
 import numpy as np
 
 from probe.config import ProbeConfig
-from probe.friction import FrictionResult, Phase, extract_friction
+from probe.friction import _LOADED_FRACTION, FrictionResult, Phase, extract_friction
 from probe.record import (FRICTION_TOPIC, METADATA_PREFIX, decoded, RESULT_TOPIC, friction_sample_arrays, friction_samples,
                           logged_probe_ids, probe_data_from_log, read_probe_record, result_message)
 
@@ -288,16 +288,21 @@ def probe_traces(reader: Any, overrides: Mapping[str, str]) -> list[ProbeTrace]:
         return tuple(sorted(phases.get(pid, []), key=lambda x: x[1]))
 
     out: dict[int, ProbeTrace] = {}
-    aborted: dict[int, tuple[str, str]] = {}  # probe id -> (abort reason, region) of an incomplete record
+    # probe id -> (why not recomputed, region) for the logged-samples fallback
+    fallback: dict[int, tuple[str, str]] = {}
     for pid in logged_probe_ids(reader):
         rec = read_probe_record(reader, pid)
         if not rec.complete:
-            aborted[pid] = (rec.aborted, rec.target.region_id)
+            fallback[pid] = (f"aborted: {rec.aborted}" if rec.aborted else "", rec.target.region_id)
             continue
         _, cfg = _configs(reader, pid, sets)
         note = "" if not sets else " with --set " + ", ".join(f"probe.{k}={v}" for k, v in sorted(sets.items()))
-        out[pid] = _trace_from_result(pid, cached_friction(reader, pid, sets or None), cfg, ph(pid), note,
-                                      rec.target.region_id)
+        try:
+            f = cached_friction(reader, pid, sets or None)
+        except ValueError as e:  # e.g. damaged streams: the logged samples, and why
+            fallback[pid] = (f"not recomputed: {e}", rec.target.region_id)
+            continue
+        out[pid] = _trace_from_result(pid, f, cfg, ph(pid), note, rec.target.region_id)
     fr_topics = [t for t, i in reader.topics.items() if i.ros_type == "feelit_msgs/msg/FrictionSample"]
     parts = [friction_sample_arrays(reader, t) for t in fr_topics]
     fr = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]} if parts else {}
@@ -306,10 +311,10 @@ def probe_traces(reader: Any, overrides: Mapping[str, str]) -> list[ProbeTrace]:
             continue
         sel = np.flatnonzero(fr["probe_id"] == pid)
         sel = sel[np.argsort(fr["stamp_ns"][sel], kind="stable")]
-        why, region = aborted.get(pid, ("", ""))
+        why, region = fallback.get(pid, ("", ""))
         out[pid] = ProbeTrace(int(pid), fr["stamp_ns"][sel], fr["normal_force_n"][sel], fr["tangential_force_n"][sel],
-                              fr["mu"][sel], "logged friction samples (the drag only: no complete probe record)",
-                              ph(pid), verdict=f"aborted: {why}" if why else "", region_id=region)
+                              fr["mu"][sel], "logged friction samples (the drag only)", ph(pid), verdict=why,
+                              region_id=region)
     return [out[k] for k in sorted(out)]
 
 
@@ -402,7 +407,8 @@ def probe_trace_figure(tr: ProbeTrace) -> Any:
     if has_target:
         a1.axhline(tr.target_force_n, color="0.35", lw=0.8, ls=":", label=f"target Fn {tr.target_force_n:g} N")
     a2.plot(t, tr.mu, lw=1.0, color="k", gid="mu",
-            label=f"mu = Ft / Fn (Fn \u2265 {0.5 * tr.target_force_n:g} N)" if has_target else "mu = Ft / Fn")
+            label=f"mu = Ft / Fn (Fn \u2265 {_LOADED_FRACTION * tr.target_force_n:g} N)" if has_target
+            else "mu = Ft / Fn")
     if tr.slip_onset_ns >= 0:
         ts = float(s(tr.slip_onset_ns))
         for ax in (a1, a2):
@@ -456,5 +462,6 @@ def _no_comparisons(reader: Any, overrides: Mapping[str, str]) -> list[Compariso
 
 RESULT_RECOMPUTER = Recomputer("probe_result", recompute_probe_results, ("probe.",), check=check_overrides)
 FRICTION_RECOMPUTER = Recomputer("probe_friction", recompute_friction_samples, ("probe.",), check=check_overrides)
-#: plots only: per-probe Fn/Ft/mu traces from the logged friction samples, phases shaded
-TRACES = Recomputer("probe_traces", _no_comparisons, (), plot_probe_traces)
+#: plots only: per-probe Fn/Ft/mu traces over the whole probe (recomputed with the ``probe.*`` overrides),
+#: phases in a strip above, mu_s and mu_k marked
+TRACES = Recomputer("probe_traces", _no_comparisons, ("probe.",), plot_probe_traces, check_overrides)
