@@ -17,8 +17,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Mapping, Sequence
 
+import numpy as np
+
 __all__ = ["OverrideError", "Comparison", "Recomputer", "ReplayReport", "parse_overrides", "section",
-           "save_figure", "format_table", "format_summary", "comparisons_json"]
+           "save_figure", "gapped", "format_table", "format_summary", "comparisons_json"]
 
 class OverrideError(ValueError):
     """A ``--set`` override is malformed or out of range (the CLI exits 2); raise it from recomputers."""
@@ -97,6 +99,18 @@ def save_figure(fig: Any, path: Path) -> Path:
     fig.savefig(path, dpi=100)
     plt.close(fig)
     return path
+
+
+def gapped(t_s: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(t, y)`` with a NaN after every gap longer than 5 median sample periods, so that a plotted
+    line breaks where the stream had no samples instead of joining them with a straight segment."""
+    if len(t_s) < 3:
+        return t_s, y
+    dt = np.diff(t_s)
+    gaps = np.flatnonzero(dt > 5 * float(np.median(dt))) + 1
+    if not len(gaps):
+        return t_s, y
+    return np.insert(t_s.astype(np.float64), gaps, np.nan), np.insert(y.astype(np.float64), gaps, np.nan)
 
 
 def _fmt(v: Any) -> str:

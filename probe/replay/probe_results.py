@@ -24,7 +24,7 @@ from __future__ import annotations
 import math
 import textwrap
 import weakref
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 
@@ -33,9 +33,9 @@ import numpy as np
 from probe.config import ProbeConfig
 from probe.friction import _LOADED_FRACTION, FrictionResult, Phase, extract_friction
 from probe.record import (FRICTION_TOPIC, METADATA_PREFIX, decoded, RESULT_TOPIC, friction_sample_arrays, friction_samples,
-                          logged_probe_ids, probe_data_from_log, read_probe_record, result_message)
+                          WRENCH_TOPIC, logged_probe_ids, probe_data_from_log, read_probe_record, result_message)
 
-from .base import Comparison, OverrideError, Recomputer, save_figure, section
+from .base import Comparison, OverrideError, Recomputer, gapped, save_figure, section
 
 __all__ = ["RESULT_RECOMPUTER", "FRICTION_RECOMPUTER", "TRACES", "ProbeTrace", "probe_traces", "probe_trace_figure",
            "recompute_probe_results",
@@ -227,14 +227,25 @@ def _probe_phases(reader: Any, topic: str) -> dict[int, list[tuple[str, int, int
     return out
 
 
+def _abort_details(reader: Any, topic: str) -> dict[int, str]:
+    """probe id -> ``"<phase>: <detail>"`` of its logged abort event (the last one)."""
+    out: dict[int, str] = {}
+    for m in reader.messages(topic):
+        e = m.msg
+        if getattr(e, "event", None) == "abort":
+            out[int(e.probe_id)] = f"{e.phase}: {e.detail}" if e.detail else str(e.phase)
+    return out
+
+
 @dataclass(frozen=True)
 class ProbeTrace:
     """What one probe's trace figure draws. Times in host ns; forces N; coefficients dimensionless.
 
     ``source`` says where the arrays come from: the extraction recomputed over the whole probe
     window (``FrictionResult``: zero-phase filtered Fn and tangential magnitude Ft, mu where Fn is
-    at least half the target), or, for a probe without a complete record (aborted before its motion
-    finished), the logged ``/probe/friction`` samples of the drag alone.
+    at least half the target); for a probe without a complete record (aborted before its motion
+    finished), the logged ``/probe/friction`` samples of the drag alone; for a probe that stopped
+    before the drag (no friction samples), the raw F/T force over its phases (``raw_force_n``).
     """
 
     probe_id: int
@@ -257,6 +268,9 @@ class ProbeTrace:
     cutoff_hz: float = math.nan
     verdict: str = ""
     region_id: str = ""
+    #: (N, 3) raw force [N] in the sensor frame minus its mean over the probe's first tare (or its
+    #: first sample), for a probe that stopped before the drag: no Fn, Ft or mu to draw
+    raw_force_n: np.ndarray | None = None
 
 
 def _trace_from_result(pid: int, f: FrictionResult, cfg: ProbeConfig, phases: tuple[tuple[str, int, int], ...],
@@ -315,7 +329,34 @@ def probe_traces(reader: Any, overrides: Mapping[str, str]) -> list[ProbeTrace]:
         out[pid] = ProbeTrace(int(pid), fr["stamp_ns"][sel], fr["normal_force_n"][sel], fr["tangential_force_n"][sel],
                               fr["mu"][sel], "logged friction samples (the drag only)", ph(pid), verdict=why,
                               region_id=region)
+    aborts: dict[int, str] = {}
+    for t in ev_topics:
+        aborts.update(_abort_details(reader, t))
+    for pid, spans in phases.items():
+        if pid in out or not spans:
+            continue
+        raw = _raw_trace(reader, int(pid), ph(pid), fallback.get(pid, ("", ""))[1])
+        if raw is not None:
+            out[pid] = replace(raw, verdict=f"aborted in {aborts[pid]}" if pid in aborts else "stopped")
     return [out[k] for k in sorted(out)]
+
+
+def _raw_trace(reader: Any, pid: int, phases: tuple[tuple[str, int, int], ...], region_id: str) -> ProbeTrace | None:
+    """The raw F/T force over a probe's phases (sensor frame, minus the mean over its first tare, or
+    its first sample without one); None without wrench samples there."""
+    if not reader.has_topic(WRENCH_TOPIC):
+        return None
+    w = reader.wrench_arrays(WRENCH_TOPIC, phases[0][1], max(e for _, _, e in phases))
+    t = w["host_ns"]
+    if not len(t):
+        return None
+    f = np.asarray(w["wrench"][:, :3], dtype=np.float64)
+    tare = [(b, e) for name, b, e in phases if name == "tare"]
+    m = (t >= tare[0][0]) & (t <= tare[0][1]) if tare else np.zeros(len(t), bool)
+    bias = f[m].mean(axis=0) if m.any() else f[0]
+    nan = np.full(len(t), np.nan)
+    return ProbeTrace(pid, t, nan, nan, nan, f"raw {WRENCH_TOPIC} force (no friction samples: it stopped before "
+                      "the drag)", phases, region_id=region_id, raw_force_n=f - bias)
 
 
 def _stagger(extents: Sequence[tuple[float, float]], pad: float) -> list[int]:
@@ -400,15 +441,25 @@ def probe_trace_figure(tr: ProbeTrace) -> Any:
         for ax in (a1, a2):
             ax.axvspan(b, e, color=_PHASE_COLORS.get(name, "#f5f5f5"), alpha=0.45, lw=0)
     filt = f", {tr.cutoff_hz:g} Hz low-pass" if math.isfinite(tr.cutoff_hz) else ""
-    a1.plot(t, tr.fn_n, lw=1.1, color="C0", gid="Fn", label=f"Fn (normal{filt})")
-    a1.plot(t, tr.ft_n, lw=1.1, color="C1", gid="Ft", label="Ft (tangential magnitude)")
+    if tr.raw_force_n is not None:
+        bias = "its first tare" if any(name == "tare" for name, _, _ in tr.phases) else "its first sample"
+        for k, name in enumerate(("fx", "fy", "fz")):
+            a1.plot(*gapped(t, tr.raw_force_n[:, k]), lw=1.0, color=f"C{k + 4}", gid=name,
+                    label=f"{name} (sensor frame, minus {bias})" if k == 0 else name)
+        a2.text(0.5, 0.5, "no mu: the probe stopped before the drag", transform=a2.transAxes, ha="center",
+                va="center", fontsize=9, color="0.3")
+        a2.set_yticks([])
+    else:
+        a1.plot(t, tr.fn_n, lw=1.1, color="C0", gid="Fn", label=f"Fn (normal{filt})")
+        a1.plot(t, tr.ft_n, lw=1.1, color="C1", gid="Ft", label="Ft (tangential magnitude)")
     a1.axhline(0.0, color="0.6", lw=0.6)  # the zero of force, always in view
     has_target = math.isfinite(tr.target_force_n)
     if has_target:
         a1.axhline(tr.target_force_n, color="0.35", lw=0.8, ls=":", label=f"target Fn {tr.target_force_n:g} N")
-    a2.plot(t, tr.mu, lw=1.0, color="k", gid="mu",
-            label=f"mu = Ft / Fn (Fn \u2265 {_LOADED_FRACTION * tr.target_force_n:g} N)" if has_target
-            else "mu = Ft / Fn")
+    if tr.raw_force_n is None:
+        a2.plot(t, tr.mu, lw=1.0, color="k", gid="mu",
+                label=f"mu = Ft / Fn (Fn \u2265 {_LOADED_FRACTION * tr.target_force_n:g} N)" if has_target
+                else "mu = Ft / Fn")
     if tr.slip_onset_ns >= 0:
         ts = float(s(tr.slip_onset_ns))
         for ax in (a1, a2):
@@ -435,7 +486,8 @@ def probe_trace_figure(tr: ProbeTrace) -> Any:
     a2.set_ylabel("mu")
     a2.set_xlabel("time since probe start [s]")
     for ax in (a1, a2):
-        ax.legend(loc="upper left", bbox_to_anchor=(1.005, 1.0), fontsize=8, frameon=False)
+        if ax.get_legend_handles_labels()[0]:
+            ax.legend(loc="upper left", bbox_to_anchor=(1.005, 1.0), fontsize=8, frameon=False)
     sx.set_xlim(0.0, max(float(s(t1)), 1e-3))
     sx.set_yticks([])
     sx.tick_params(axis="x", length=0)

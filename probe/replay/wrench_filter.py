@@ -13,7 +13,7 @@ import numpy as np
 
 from probe import filtering
 
-from .base import Comparison, OverrideError, Recomputer, save_figure, section
+from .base import Comparison, OverrideError, Recomputer, gapped, save_figure, section
 
 __all__ = ["RECOMPUTER", "recompute_filtered_wrench", "plot_filtered_wrench"]
 
@@ -129,18 +129,6 @@ def recompute_filtered_wrench(reader: Any, overrides: Mapping[str, str]) -> list
     return out
 
 
-def _gapped(t_s: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """``(t, y)`` with a NaN after every gap longer than 5 median sample periods, so that a plotted
-    line breaks where the stream had no samples instead of joining them with a straight segment."""
-    if len(t_s) < 3:
-        return t_s, y
-    dt = np.diff(t_s)
-    gaps = np.flatnonzero(dt > 5 * float(np.median(dt))) + 1
-    if not len(gaps):
-        return t_s, y
-    return np.insert(t_s.astype(np.float64), gaps, np.nan), np.insert(y.astype(np.float64), gaps, np.nan)
-
-
 def plot_filtered_wrench(reader: Any, overrides: Mapping[str, str], out_dir: Path) -> list[Path]:
     """PNG per filtered stream: raw, logged filtered and recomputed Fx/Fy/Fz over time (lines break at
     gaps in the stream)."""
@@ -160,12 +148,12 @@ def plot_filtered_wrench(reader: Any, overrides: Mapping[str, str], out_dir: Pat
         lg = reader.wrench(topic) if logged_cfg is not None and reader.has_topic(topic) else None
         for i, ax in enumerate(axes):
             k = _AXES[i]
-            ax.plot(*_gapped(t, raw["wrench"][::step, i]), color="0.75", lw=0.6, label=f"raw {cfg.source_topic}")
+            ax.plot(*gapped(t, raw["wrench"][::step, i]), color="0.75", lw=0.6, label=f"raw {cfg.source_topic}")
             if lg is not None and len(lg):
                 # wide and light under the recomputed line: both stay visible where they agree
-                ax.plot(*_gapped((lg["host_ns"][::step] - t0) * 1e-9, lg[k][::step]), lw=2.4, color="C0", alpha=0.55,
+                ax.plot(*gapped((lg["host_ns"][::step] - t0) * 1e-9, lg[k][::step]), lw=2.4, color="C0", alpha=0.55,
                         label=f"logged {topic} (live)")
-            ax.plot(*_gapped(t, y[::step, i]), lw=0.8, ls="--", color="C1", label="recomputed by replay")
+            ax.plot(*gapped(t, y[::step, i]), lw=0.8, ls="--", color="C1", label="recomputed by replay")
             ax.set_ylabel(f"{k} [N]")
         axes[0].set_title(f"{topic}: {cfg.cutoff_hz:g} Hz Butterworth low-pass, order {cfg.order}, of "
                           f"{cfg.source_topic} (sensor frame, bias and tool weight included)", fontsize=10)

@@ -262,7 +262,8 @@ def test_out_writes_trace_and_belief_density_plots(session, tmp_path, capsys):
     assert feelit(["-v", "replay", str(path), "--out", str(out)]) == 0
     printed = capsys.readouterr().out
     names = sorted(p.name for p in out.glob("*.png"))
-    assert names == ["belief_0_a.png", "belief_1_a.png", "probe_2_traces.png", "probe_3_traces.png"], names
+    assert names == ["belief_0_a.png", "belief_1_a.png", "probe_0_traces.png", "probe_1_traces.png",
+                     "probe_2_traces.png", "probe_3_traces.png"], names
     for n in names:
         p = out / n
         assert f"wrote {p}" in printed
@@ -270,7 +271,8 @@ def test_out_writes_trace_and_belief_density_plots(session, tmp_path, capsys):
         img = _rgb(p)
         # not a blank canvas: a real share of the pixels is drawn, and in more than one colour
         assert np.mean(np.any(img < 0.9, axis=-1)) > 0.02 and img.std() > 0.05
-        assert _near(img, C0) > 100, n  # the posterior curve and bars / the Fn trace
+        if n not in ("probe_0_traces.png", "probe_1_traces.png"):  # those two aborted: raw force, no Fn
+            assert _near(img, C0) > 100, n  # the posterior curve and bars / the Fn trace
         if n.startswith("belief"):
             assert _near(img, C1) < 20, n  # no recomputed curve without overrides
     # with a table override the recomputed prior and posterior are drawn over the logged ones
@@ -308,8 +310,9 @@ def test_the_trace_figure_draws_the_whole_probe_and_marks_mu_s_and_mu_k(session)
         traces = probe_traces(reader, {})
         logged = {m.msg.probe_id: m.msg for m in reader.messages("/probe/result") if isinstance(m.msg, M.ProbeResult)}
         drag_samples = friction_sample_arrays(reader)
-    assert [tr.probe_id for tr in traces] == [2, 3]  # probes 0 and 1 aborted before they touched
-    for tr in traces:
+    assert [tr.probe_id for tr in traces] == [0, 1, 2, 3]
+    assert [tr.raw_force_n is None for tr in traces] == [False, False, True, True]  # 0 and 1 never touched
+    for tr in traces[2:]:
         fig = probe_trace_figure(tr)
         try:
             strip, forces, mus = fig.axes[:3]
@@ -435,4 +438,41 @@ def test_with_set_the_recomputed_measurement_is_drawn_beside_the_logged_one(sess
             assert _by_gid(ax, "recomputed posterior") and "recomputed (--set)" in ax.get_title()
     finally:
         for _, fig in figs:
+            plt.close(fig)
+
+
+def test_a_probe_that_stopped_before_the_drag_shows_its_raw_force_and_why(session):
+    """Probes 0 and 1 aimed 20 mm above the surface and aborted (no_contact) before any friction
+    sample: their figure has the raw F/T force over their phases and the abort from /probe/events."""
+    import matplotlib.pyplot as plt
+
+    from probe.replay.probe_results import probe_trace_figure, probe_traces
+
+    path, _ = session
+    with open_log(path) as reader:
+        traces = {tr.probe_id: tr for tr in probe_traces(reader, {})}
+        aborts = {m.msg.probe_id: m.msg for m in reader.messages("/probe/events") if m.msg.event == "abort"}
+        raw = reader.wrench_arrays(WRENCH_TOPIC)
+    for pid in (0, 1):
+        tr = traces[pid]
+        fig = probe_trace_figure(tr)
+        try:
+            _, forces, mus = fig.axes[:3]
+            title = fig.axes[0].get_title(loc="left").replace("\n", " ")
+            assert f"aborted in {aborts[pid].phase}: {aborts[pid].detail}" in title, title
+            assert aborts[pid].phase == "contact" and aborts[pid].detail.startswith("no_contact")
+            # in the air the whole time: the force stays near the tare (the rig's noise is 0.5 N)
+            assert float(np.abs(tr.raw_force_n).max()) < 5.0
+            lines = {g: _by_gid(forces, g) for g in ("fx", "fy", "fz", "Fn", "Ft")}
+            assert all(len(lines[g]) == 1 for g in ("fx", "fy", "fz")) and not lines["Fn"] and not lines["Ft"]
+            # the samples are the logged raw stream over the probe's phases, less the tare mean
+            b, e = tr.phases[0][1], max(p[2] for p in tr.phases)
+            n_raw = int(np.count_nonzero((raw["host_ns"] >= b) & (raw["host_ns"] <= e)))
+            assert len(tr.t_ns) == n_raw > 100
+            tare = [(tb, te) for name, tb, te in tr.phases if name == "tare"][0]
+            in_tare = (tr.t_ns >= tare[0]) & (tr.t_ns <= tare[1])
+            # minus the tare mean: the tare itself averages to zero (to rounding)
+            assert np.allclose(tr.raw_force_n[in_tare].mean(axis=0), 0.0, atol=1e-9)
+            assert not _by_gid(mus, "mu") and "no mu" in " ".join(t.get_text() for t in mus.texts)
+        finally:
             plt.close(fig)
