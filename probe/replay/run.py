@@ -24,7 +24,7 @@ RECOMPUTERS: tuple[Recomputer, ...] = (
     probe_results.FRICTION_RECOMPUTER,  # every probe's per-sample /probe/friction trace
     beliefs.RECOMPUTER,  # the estimator's answers for the touched regions
     map_touches.RECOMPUTER,  # the map's touched-voxel beliefs after each touch
-    probe_results.TRACES,  # plots only: per-probe Fn/Ft/mu traces over the whole probe, mu_s and mu_k marked
+    probe_results.TRACES,  # plots only: per-probe Fn/Ft/mu traces, phases shaded
 )
 
 
