@@ -471,7 +471,7 @@ def probe_trace_figure(tr: ProbeTrace) -> Any:
     if tr.steady_ns is not None and math.isfinite(tr.mu_kinetic):
         k0, k1 = (float(v) for v in s(tr.steady_ns))
         a2.plot([k0, k1], [tr.mu_kinetic] * 2, color="C2", lw=3, solid_capstyle="butt", gid="mu_k",
-                label=f"mu_k = {_pm(tr.mu_kinetic, tr.mu_kinetic_se)} (median,\nsteady sliding, {tr.n_kinetic} samples)"
+                label=f"mu_k = {_pm(tr.mu_kinetic, tr.mu_kinetic_se)} (se) over\nsteady sliding ({tr.n_kinetic} samples)"
                       + ("\n= the measurement" if tr.measurement_kind == "kinetic" else ""))
     finite = tr.mu[np.isfinite(tr.mu)]
     marks = [v for v in (tr.mu_static, tr.mu_kinetic) if math.isfinite(v)]

@@ -336,9 +336,9 @@ def test_the_trace_figure_draws_the_whole_probe_and_marks_mu_s_and_mu_k(session)
             k0, k1 = mk.get_xdata()
             assert list(mk.get_ydata()) == [logged[tr.probe_id].mu_kinetic] * 2
             assert xs < k0 < k1 <= slide[1] + 1e-9
-            # the mu trace over that window sits on the level: |Ft| / Fn vs the median of the signed
-            # ratio differ by the cross-track force and the median's spread (the rig's noise is 0.5 N
-            # on 10 N, filtered at 10 Hz: well under 0.01)
+            # the mu trace over that window sits on the level: the filtered |Ft| / Fn and the kinetic
+            # estimate (signed, robust) differ by the cross-track force and the estimate's spread (the
+            # rig's noise is 0.5 N on 10 N, filtered at 10 Hz: well under 0.01)
             (mu,) = _by_gid(mus, "mu")
             w = (mu.get_xdata() >= k0) & (mu.get_xdata() <= k1)
             assert abs(float(np.nanmedian(mu.get_ydata()[w])) - logged[tr.probe_id].mu_kinetic) < 0.01
