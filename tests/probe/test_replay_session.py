@@ -345,8 +345,10 @@ def test_the_trace_figure_draws_the_whole_probe_and_marks_mu_s_and_mu_k(session)
             f_leg, mu_leg = _legend(forces), _legend(mus)
             assert f_leg[0].startswith("Fn (normal") and f_leg[1].startswith("Ft (tangential") and "slip onset" in f_leg
             assert mu_leg[0].startswith("mu = Ft / Fn")
-            assert any(t.startswith(f"mu_s = {logged[tr.probe_id].mu_static:.3f}") for t in mu_leg), mu_leg
-            assert any(t.startswith(f"mu_k = {logged[tr.probe_id].mu_kinetic:.3f}") for t in mu_leg), mu_leg
+            for sym, want in (("mu_s", logged[tr.probe_id].mu_static), ("mu_k", logged[tr.probe_id].mu_kinetic)):
+                (text,) = [t for t in mu_leg if t.startswith(f"{sym} = ")]
+                value = text.split(" = ")[1].split(" \u00b1 ")[0]  # printed to the sd's decimals
+                assert abs(float(value) - want) <= 0.5 * 10.0 ** -len(value.split(".")[1]) + 1e-12, (text, want)
             labels = _by_gid(strip, "phase")
             assert sorted(t.get_text() for t in labels) == sorted(name for name, _, _ in tr.phases)
             renderer = fig.canvas.get_renderer()
