@@ -375,6 +375,8 @@ class ForceTorqueSensor(_StreamDevice[WrenchSample]):
         for i, r in enumerate(raws):
             if r.host_ns is not None:
                 t = r.host_ns
+                if prev is not None and t <= prev:  # stamps stay strictly increasing
+                    t = prev + 1
             else:
                 t = now - (k - 1 - i) * period_ns
                 if prev is not None and t <= prev:

@@ -10,7 +10,7 @@ from __future__ import annotations
 import time
 from typing import Protocol, runtime_checkable
 
-__all__ = ["Clock", "MonotonicClock", "wall_offset_ns"]
+__all__ = ["Clock", "MonotonicClock", "wall_offset_ns", "real_time_factor"]
 
 
 @runtime_checkable
@@ -31,6 +31,17 @@ class MonotonicClock:
     def sleep(self, seconds: float) -> None:
         if seconds > 0:
             time.sleep(seconds)
+
+
+def real_time_factor(clock: Clock) -> float | None:
+    """Clock ns per real ns: 1 for :class:`MonotonicClock`, ``clock.factor`` for a clock that runs a
+    fixed factor faster than real time (``mock_hw.clock.ScaledClock``), None for a clock unrelated
+    to real time (a simulated clock). Backends use it to place an interface's receive stamp (wall
+    clock, e.g. python-can's ``msg.timestamp``) on the driver's clock."""
+    if isinstance(clock, MonotonicClock):
+        return 1.0
+    f = getattr(clock, "factor", None)
+    return float(f) if isinstance(f, (int, float)) and f > 0 else None
 
 
 def wall_offset_ns() -> int:

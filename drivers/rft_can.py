@@ -39,13 +39,14 @@ from __future__ import annotations
 
 import logging
 import struct
+import time
 from dataclasses import dataclass
 from typing import Any, Sequence
 
 import can
 
 from .base import ForceTorqueSensor, RawWrench
-from .clock import Clock
+from .clock import Clock, real_time_factor
 from .errors import ConnectionLost, DeviceNotFound, DeviceTimeout, ProtocolError, SpecError, WrongDevice
 from .types import DeviceInfo, WrenchStatus
 
@@ -58,6 +59,10 @@ __all__ = [
 ]
 
 log = logging.getLogger(__name__)
+
+#: an interface receive stamp older than this (s) is not trusted (a stale or unsynchronised clock):
+#: the sample is then stamped on arrival
+_MAX_STAMP_AGE_S = 0.5
 
 # command codes (SDK header RFT_IF_PACKET_Rev1.2.h; manual §3.3 gives 0x0B, 0x0C, 0x11)
 CMD_READ_MODEL = 0x01
@@ -355,15 +360,29 @@ class RFTSensor(ForceTorqueSensor):
                                  "force_divider": str(self._dec.fdiv), "torque_divider": str(self._dec.tdiv)})
 
     def _read(self, timeout_s: float) -> Sequence[RawWrench]:
+        """Decode what the bus holds. A sample is stamped with the interface's receive time of its
+        second frame (python-can's ``msg.timestamp``: kernel time on SocketCAN, the adapter's on
+        most hardware interfaces) moved onto the driver's clock, so a reader thread that was late
+        does not shift the stamps; where the stamp is not plausible (older than
+        :data:`_MAX_STAMP_AGE_S`, in the future, or the clock is not tied to real time) the base
+        class stamps the sample on arrival."""
         out: list[RawWrench] = []
         msg = self._recv(timeout_s)
+        if msg is None:
+            return out
         feed = self._dec.feed
+        factor = real_time_factor(self.clock)
+        now_ns, now_wall = self.clock.monotonic_ns(), time.time()
         while msg is not None:
             if not (msg.is_error_frame or msg.is_remote_frame):
                 r = feed(msg.arbitration_id, msg.data)
                 if r is not None and r[0] == "ft":
                     f, t, st = r[1]
-                    out.append(RawWrench(f, t, None, st))
+                    stamp = None
+                    age_s = now_wall - msg.timestamp
+                    if factor is not None and 0.0 <= age_s < _MAX_STAMP_AGE_S:
+                        stamp = now_ns - int(age_s * 1e9 * factor)
+                    out.append(RawWrench(f, t, None, st, stamp))
             if len(out) >= 256:
                 break
             msg = self._recv(0.0)

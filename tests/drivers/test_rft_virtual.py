@@ -259,3 +259,49 @@ def test_vanished_sensor_on_virtual_bus_goes_stale():
             assert ft.error is None  # nothing broke on our side of the bus
     finally:
         mock.stop()
+
+
+def test_samples_carry_the_interfaces_receive_stamp_not_the_late_reader_s():
+    """A reader that gets to the bus late (here: 40 samples queued 1 ms apart, read at once) stamps
+    each sample with its frames' receive time (python-can's msg.timestamp, moved onto the driver's
+    clock), so the stamps keep the sensor's 1 ms spacing and end ~60 ms before the read; an
+    implausible stamp (a clock 10 s off) falls back to the arrival time."""
+    import can
+
+    from drivers.clock import MonotonicClock
+    from mock_hw.rft import RFTDevice
+
+    class Replay(can.BusABC):
+        def __init__(self, msgs):
+            self._m = list(msgs)
+            super().__init__(channel="replay")
+
+        def send(self, msg, timeout=None):
+            pass
+
+        def _recv_internal(self, timeout):
+            return (self._m.pop(0) if self._m else None), False
+
+    dev = RFTDevice(lambda: WRENCH)
+    t_last = time.time() - 0.060
+    msgs = []
+    for i in range(40):
+        ts = t_last - (39 - i) * 0.001
+        for fid, data in dev.ft_frames()[0]:
+            msgs.append(can.Message(timestamp=ts, arbitration_id=fid, data=data, is_extended_id=False))
+    ft = RFTSensor("replay", "x", bus=Replay(msgs), clock=MonotonicClock())
+    ft._bus = ft._open_bus()
+    t_read = time.monotonic_ns()
+    raws = ft._read(0.0)
+    age_ms = (time.time() - t_last) * 1e3  # how long ago the last sample was received, taken after the read
+    assert len(raws) == 40
+    stamps = [r.host_ns for r in raws]
+    gaps_ms = [(b - a) * 1e-6 for a, b in zip(stamps, stamps[1:])]
+    assert all(abs(g - 1.0) < 0.01 for g in gaps_ms), gaps_ms  # float64 wall stamps: ~us rounding
+    # the last sample was received 60 ms (plus the time to build the messages) before the read
+    assert 59 <= (t_read - stamps[-1]) * 1e-6 <= age_ms + 0.5
+    far = [can.Message(timestamp=time.time() - 10.0, arbitration_id=fid, data=data, is_extended_id=False)
+           for fid, data in dev.ft_frames()[0]]
+    ft2 = RFTSensor("replay", "y", bus=Replay(far), clock=MonotonicClock())
+    ft2._bus = ft2._open_bus()
+    assert [r.host_ns for r in ft2._read(0.0)] == [None]
