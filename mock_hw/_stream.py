@@ -11,6 +11,7 @@ the subclasses.
 from __future__ import annotations
 
 import threading
+import time
 from typing import Callable, Sequence, TypeVar
 
 _S = TypeVar("_S", bound="StreamingSensorMock")
@@ -28,6 +29,12 @@ _POLL_S = 0.05
 #: the mock's clock); further behind, it skips ahead. A late sample carries the world's value at the
 #: time it is sent (a hold over the stall): the count and the rate stay the device's
 _MAX_LAG_S = 1.0
+
+
+def _rate(clock: Clock) -> float:
+    """Mock-clock seconds per real second (a ScaledClock's factor; 1 for real time)."""
+    f = getattr(clock, "factor", 1.0)
+    return float(f) if isinstance(f, (int, float)) and f > 0 else 1.0
 
 
 class StreamingSensorMock:
@@ -54,6 +61,9 @@ class StreamingSensorMock:
         self.on_sample = on_sample
         self.samples_sent = 0
         self.late_skipped = 0  #: stream periods skipped because the mock fell far behind
+        #: wall-clock time (``time.time()``) the sample being sent was due; transports that stamp
+        #: frames (``mock_hw.canpipe``) put it on them
+        self.sample_due_wall_s: float | None = None
         self._running = threading.Event()
         self._wake = threading.Event()
         self._threads: list[threading.Thread] = []
@@ -139,6 +149,10 @@ class StreamingSensorMock:
                     return
                 if self.faults.is_silent(now):
                     continue
+                # the device's own timeline: this sample is due at next_ns - period (mock clock); when
+                # this thread runs late, the sample leaves now but carries the time it was due (what a
+                # timestamping interface would record for a device that keeps its rate)
+                self.sample_due_wall_s = time.time() - (now - (next_ns - period_ns)) * 1e-9 / _rate(clock)
                 w = self._send_sample()
                 if w is None:
                     continue

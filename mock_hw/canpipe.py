@@ -13,7 +13,7 @@ sender whose buffer is full drops the frame and counts it (:attr:`PipeBus.overru
 adapter overruns.
 
 Wire format, one fixed 24-byte record per frame, little-endian: ``float64`` timestamp
-(``time.time()`` at send), ``uint32`` arbitration id, ``uint8`` DLC, ``uint8`` flags
+(the message's own, else ``time.time()`` at send), ``uint32`` arbitration id, ``uint8`` DLC, ``uint8`` flags
 (bit 0 extended id, bit 1 remote, bit 2 error frame), two pad bytes, 8 data bytes.
 """
 from __future__ import annotations
@@ -116,7 +116,10 @@ class PipeBus(can.BusABC):
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
         flags = (_EXT if msg.is_extended_id else 0) | (_RTR if msg.is_remote_frame else 0) | \
             (_ERR if msg.is_error_frame else 0)
-        rec = _REC.pack(time.time(), msg.arbitration_id, msg.dlc, flags, bytes(msg.data).ljust(8, b"\0")[:8])
+        # the message's own stamp when it has one (a device mock's "due" time, as a timestamping
+        # adapter records the frame on the wire), else the time it is sent
+        ts = msg.timestamp if msg.timestamp else time.time()
+        rec = _REC.pack(ts, msg.arbitration_id, msg.dlc, flags, bytes(msg.data).ljust(8, b"\0")[:8])
         with self._lock:
             if self._peer is None:
                 self._accept()

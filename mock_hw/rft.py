@@ -199,16 +199,20 @@ class VirtualCanTransport:
                                                        receive_own_messages=False)
         self.closed = False
 
-    def send(self, frames: Sequence[Frame], faults: Faults) -> None:
+    def send(self, frames: Sequence[Frame], faults: Faults, stamp_s: float | None = None) -> None:
+        """``stamp_s``: the wall-clock time the frames were due (a bus that keeps message stamps,
+        :class:`mock_hw.canpipe.PipeBus`, carries it; python-can's ``virtual`` bus stamps its own)."""
+        ts = stamp_s or 0.0
         for _ in range(faults.take_garbage()):
             data = faults.random_bytes(8)
-            self.bus.send(can.Message(arbitration_id=frames[0][0] if frames else 1, data=data, is_extended_id=False))
+            self.bus.send(can.Message(timestamp=ts, arbitration_id=frames[0][0] if frames else 1, data=data,
+                                      is_extended_id=False))
         for fid, data in frames:
             if faults.take_drop():
                 continue
             if faults.take_corrupt():
                 data = data[:5]  # a truncated frame: detectable by length
-            self.bus.send(can.Message(arbitration_id=fid, data=data, is_extended_id=False))
+            self.bus.send(can.Message(timestamp=ts, arbitration_id=fid, data=data, is_extended_id=False))
 
     def recv(self, timeout_s: float) -> list[RxFrame]:
         msg = self.bus.recv(timeout_s)
@@ -411,8 +415,9 @@ class SlcanPtyTransport:
             line += f"{int(self._time() * 1000) % 60000:04X}"
         return line
 
-    def send(self, frames: Sequence[Frame], faults: Faults) -> None:
-        """Frames from the sensor onto the bus: to the host while the channel is open."""
+    def send(self, frames: Sequence[Frame], faults: Faults, stamp_s: float | None = None) -> None:
+        """Frames from the sensor onto the bus: to the host while the channel is open (SLCAN carries
+        no stamp: ``stamp_s`` is ignored)."""
         parts = []
         g = faults.take_garbage()
         if g:
@@ -496,7 +501,8 @@ class MockRFT(StreamingSensorMock):
     def _send_sample(self) -> Sequence[float] | None:
         # RFT: a drop fault loses single CAN frames inside the transport; the sample still counts as sent
         frames, w = self.device.ft_frames()
-        self._send(frames)
+        with self._send_lock:
+            self.transport.send(frames, self.faults, stamp_s=self.sample_due_wall_s)
         return w
 
 

@@ -755,6 +755,7 @@ def run_probe(arm: Arm, ft: ForceTorqueSensor, config: ProbeConfig, target: Targ
         stack.enter_context(realtime.rt_thread(config.safety.rt_priority))
         r.ft_sub = stack.enter_context(ft.subscribe(maxsize=1_000_000))  # type: ignore[attr-defined]
         r.arm_sub = stack.enter_context(arm.subscribe(maxsize=1_000_000))  # type: ignore[attr-defined]
+        _await_fresh_sample(ft, clk, config.safety.ft_stale_s)
         r.t_start = clk.monotonic_ns()
         cpu0, wall0 = realtime.thread_cpu_s(), time.monotonic()
         r.deadline = r.t_start + int(config.safety.max_duration_s * 1e9)
@@ -939,6 +940,21 @@ def _arrays(r: _Runner, window: tuple[int, int], tares: tuple[tuple[int, int], .
         tare_windows_ns=tares, drag_window_ns=drag, window_ns=window,
         wrench_seq=(int(wseq[0]), int(wseq[-1])) if len(wseq) else None,
         arm_seq=(int(aseq[0]), int(aseq[-1])) if len(aseq) else None)
+
+
+def _await_fresh_sample(ft: ForceTorqueSensor, clk: Clock, stale_s: float) -> None:
+    """Before the first check: a sample from the last half staleness window. The collection that
+    ``quiet_gc`` runs at the start holds every thread of this process (up to ~0.1 s), the sensor's
+    reader among them; its samples are stamped when the interface received them, so the monitor's
+    first look would otherwise see the reader's backlog as a stale sensor. Waits at most
+    ``stale_s``; a sensor that sends nothing is then the monitor's ``stale_ft``, as always."""
+    s = ft.latest()
+    if s is not None and clk.monotonic_ns() - s.host_ns < stale_s * 0.5e9:
+        return
+    try:
+        ft.wait_for_sample(s.seq if s is not None else -1, stale_s)
+    except DriverError:
+        pass
 
 
 def _log_result(slog: ProbeLog, res: ProbeResult, opts: RunOptions, now_ns: int) -> None:
