@@ -383,13 +383,16 @@ def test_leaving_the_workspace_box_during_a_motion_stops_the_arm_without_retract
 
 
 def test_the_controller_guard_halting_the_program_is_an_abort_with_no_back_off():
-    """The controller's force ceiling (drivers.ur_guard, as SimArm runs it) trips before the client's
-    40 N limit: here the controller was given a 30 N ceiling (the client's config does not set the
-    device's), and a 2 mm step in the drag path adds 40 N to the 10 N preload. The client must stop,
-    record ``controller_guard`` and not try to move the halted arm."""
-    step = Patch(0.41, 0.6, -0.2, 0.2, 0.5, 0.4, name="step", height_m=0.002)
-    rig = rig_for(0.5, 0.4, 0.05, seed=2, patches=(Patch(0.2, 0.41, -0.2, 0.2, 0.5, 0.4), step))
-    rig.arm.controller_force_ceiling_n = 30.0
+    """The controller's force ceiling (drivers.ur_guard, as SimArm runs it) trips where the client's
+    40 N limit does not: here the controller was given a 15 N ceiling (the client's config does not
+    set the device's), and a 0.5 mm step in the drag path adds 10 N to the 10 N preload (20 N: under
+    the client's limit, over the controller's). The client must stop, record ``controller_guard``
+    and not try to move the halted arm. (The arm's own force noise is off: at its 1.5 N the 10 N
+    preload's overshoot alone may cross 15 N.)"""
+    step = Patch(0.41, 0.6, -0.2, 0.2, 0.5, 0.4, name="step", height_m=0.0005)
+    rig = rig_for(0.5, 0.4, 0.05, seed=2, patches=(Patch(0.2, 0.41, -0.2, 0.2, 0.5, 0.4), step),
+                  ur_noise_force_n=0.0)
+    rig.arm.controller_force_ceiling_n = 15.0
     with rig:
         res = run_probe(rig.arm, rig.ft, CFG, TARGET, clock=rig.clock)
         assert rig.arm.guard_tripped
