@@ -943,16 +943,16 @@ def _arrays(r: _Runner, window: tuple[int, int], tares: tuple[tuple[int, int], .
 
 
 def _await_fresh_sample(ft: ForceTorqueSensor, clk: Clock, stale_s: float) -> None:
-    """Before the first check: a sample from the last half staleness window. The collection that
+    """Before the first check: a sample younger than the staleness limit. The collection that
     ``quiet_gc`` runs at the start holds every thread of this process (up to ~0.1 s), the sensor's
     reader among them; its samples are stamped when the interface received them, so the monitor's
     first look would otherwise see the reader's backlog as a stale sensor. Waits at most
     ``stale_s``; a sensor that sends nothing is then the monitor's ``stale_ft``, as always."""
     s = ft.latest()
-    if s is not None and clk.monotonic_ns() - s.host_ns < stale_s * 0.5e9:
-        return
+    if s is None or clk.monotonic_ns() - s.host_ns < stale_s * 1e9:
+        return  # fresh, or no sample yet (the monitor's start-up handles a sensor not yet streaming)
     try:
-        ft.wait_for_sample(s.seq if s is not None else -1, stale_s)
+        ft.wait_for_sample(s.seq, stale_s)
     except DriverError:
         pass
 
