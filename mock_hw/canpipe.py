@@ -114,12 +114,17 @@ class PipeBus(can.BusABC):
 
     # ------------------------------------------------------------------ python-can API
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
-        flags = (_EXT if msg.is_extended_id else 0) | (_RTR if msg.is_remote_frame else 0) | \
-            (_ERR if msg.is_error_frame else 0)
-        # the message's own stamp when it has one (a device mock's "due" time, as a timestamping
-        # adapter records the frame on the wire), else the time it is sent
-        ts = msg.timestamp if msg.timestamp else time.time()
-        rec = _REC.pack(ts, msg.arbitration_id, msg.dlc, flags, bytes(msg.data).ljust(8, b"\0")[:8])
+        self.send_many((msg,))
+
+    def send_many(self, msgs: Any) -> None:
+        """Send several frames in one write (a device's multi-frame sample: one system call)."""
+        now = time.time()
+        rec = b"".join(_REC.pack(
+            # the message's own stamp when it has one (a device mock's "due" time, as a timestamping
+            # adapter records the frame on the wire), else the time it is sent
+            msg.timestamp if msg.timestamp else now, msg.arbitration_id, msg.dlc,
+            (_EXT if msg.is_extended_id else 0) | (_RTR if msg.is_remote_frame else 0)
+            | (_ERR if msg.is_error_frame else 0), bytes(msg.data).ljust(8, b"\0")[:8]) for msg in msgs)
         with self._lock:
             if self._peer is None:
                 self._accept()

@@ -207,12 +207,19 @@ class VirtualCanTransport:
             data = faults.random_bytes(8)
             self.bus.send(can.Message(timestamp=ts, arbitration_id=frames[0][0] if frames else 1, data=data,
                                       is_extended_id=False))
+        out = []
         for fid, data in frames:
             if faults.take_drop():
                 continue
             if faults.take_corrupt():
                 data = data[:5]  # a truncated frame: detectable by length
-            self.bus.send(can.Message(timestamp=ts, arbitration_id=fid, data=data, is_extended_id=False))
+            out.append(can.Message(timestamp=ts, arbitration_id=fid, data=data, is_extended_id=False))
+        send_many = getattr(self.bus, "send_many", None)
+        if send_many is not None:
+            send_many(out)  # one write for the sample's frames (mock_hw.canpipe.PipeBus)
+        else:
+            for m in out:
+                self.bus.send(m)
 
     def recv(self, timeout_s: float) -> list[RxFrame]:
         msg = self.bus.recv(timeout_s)

@@ -37,6 +37,7 @@ import logging
 import multiprocessing as mp
 import os
 import shutil
+import sys
 import threading
 from dataclasses import dataclass
 from typing import Any
@@ -108,6 +109,9 @@ def _child(conn: Any, cfg: RigConfig, clock: ScaledClock, slot: _SharedWrench) -
     import gc
 
     gc.freeze()  # the parent's objects (ur_rtde's among them) must never be finalised in this child
+    # the controller's tick and the sensor's stream share this interpreter: a thread that wakes for
+    # its period gets the lock within 0.5 ms rather than CPython's default 5 ms
+    sys.setswitchinterval(0.0005)
     logging.getLogger().handlers.clear()  # the parent prints; the child logs only warnings to stderr
     logging.basicConfig(level=logging.WARNING, format="mock-rig %(levelname)s %(name)s: %(message)s")
     try:
