@@ -32,7 +32,7 @@ import threading
 from dataclasses import dataclass
 from typing import Any
 
-__all__ = ["LiveView", "LiveConfig", "parse_live_address", "THROTTLE_HZ", "SESSION_TOPICS"]
+__all__ = ["LiveView", "LiveConfig", "parse_live_address", "THROTTLE_HZ", "SESSION_TOPICS", "STOP_TIMEOUT_S"]
 
 log = logging.getLogger(__name__)
 
@@ -40,6 +40,9 @@ log = logging.getLogger(__name__)
 THROTTLE_HZ: tuple[tuple[str, float], ...] = (("/ft/", 100.0), ("/arm/", 50.0), ("/tf", 50.0))
 #: messages per client the server keeps before it drops the oldest (a slow or stuck viewer)
 BACKLOG = 1024
+#: how long :meth:`LiveView.close` waits for the server to stop (s): a client that reads takes its close
+#: frame within milliseconds on loopback, one across a network within a round trip or two
+STOP_TIMEOUT_S = 2.0
 #: the probing session's topics, advertised when the view starts (others appear with their first message)
 SESSION_TOPICS: dict[str, str] = {
     "/probe/events": "feelit_msgs/msg/ProbeEvent", "/probe/result": "feelit_msgs/msg/ProbeResult",
@@ -107,6 +110,7 @@ class LiveView:
                                              context=self._ctx, message_backlog_size=BACKLOG)
         self._topics: dict[str, _Topic] = {}
         self._lock = threading.Lock()
+        self._stopping: threading.Thread | None = None
         log.info("live view on ws://%s:%d", self.config.host, self.port)
 
     @property
@@ -150,16 +154,36 @@ class LiveView:
         for topic, ros_type in topics.items():
             self._topic(topic, ros_type)
 
+    def subscribed(self, topic: str) -> bool:
+        """Whether a viewer is subscribed to ``topic`` now (False for a topic not advertised yet)."""
+        t = self._topics.get(topic)
+        return t is not None and bool(t.channel.has_sinks())
+
     def stats(self) -> dict[str, tuple[int, int]]:
         """topic -> (messages sent to viewers, messages skipped by the throttle)."""
         return {k: (v.sent, v.skipped) for k, v in self._topics.items()}
 
-    def close(self, linger_s: float = 0.5) -> None:
-        """Stop the server, after ``linger_s`` for the last messages to reach the viewers."""
+    def close(self, linger_s: float = 0.5, stop_timeout_s: float = STOP_TIMEOUT_S) -> bool:
+        """Stop the server, after ``linger_s`` for the last messages to reach the viewers.
+
+        The SDK's ``stop()`` waits for every client to take its close frame, which a client that
+        stopped reading (its socket buffers full) never does: it would hold the session's exit
+        forever. So ``stop()`` runs on a daemon thread and is waited for at most
+        ``stop_timeout_s``; then the server is abandoned (logged; it ends with the process).
+        Returns whether the server stopped in time. Idempotent."""
         import time
 
+        if self._stopping is not None:
+            return not self._stopping.is_alive()
         time.sleep(linger_s)
-        self._server.stop()
+        self._stopping = threading.Thread(target=self._server.stop, name="LiveView.stop", daemon=True)
+        self._stopping.start()
+        self._stopping.join(stop_timeout_s)
+        if self._stopping.is_alive():
+            log.warning("live view %s: a viewer does not read (its socket is full); the server is left to "
+                        "end with the process", self.url)
+            return False
+        return True
 
     def __enter__(self) -> "LiveView":
         return self
