@@ -19,8 +19,8 @@ Measures
    (``time.monotonic_ns`` in both processes: CLOCK_MONOTONIC is system-wide), p50 and p99 over
    every message the client got; and from the F/T sample's host time (its log time) to the
    socket, which adds the recorder's 10 ms poll and the writer's 10 ms idle poll.
-3. A stuck viewer, in this process: a client that subscribes and then never reads (4 KiB
-   receive buffer, ``max_queue=1``), 20 kB messages published through the tap: the duration of
+3. A stuck viewer, in this process: a client that subscribes and then never reads (256 KiB
+   receive buffer, ``max_queue=1``), 2 kB messages published through the tap: the duration of
    each publishing call and how many of the messages reached the client when it finally read
    (the SDK keeps a bounded backlog per client and drops its oldest messages).
 4. The monitor loop: ``feelit probe --mock --live`` sessions without and with a stuck client
@@ -62,8 +62,9 @@ SUBPROTOCOL = "foxglove.sdk.v1"
 #: the stuck client in a probe session stops reading once subscribed to these (the arm's channels
 #: appear with the first arm sample, the others when the view starts)
 STUCK_ON = {"/ft/wrench", "/arm/joint_states", "/tf", "/probe/events"}
-#: the stuck client's receive buffer (bytes): the kernel's minimum, so the server's socket fills soon
-STUCK_RCVBUF = 4096
+#: the stuck client's receive buffer (bytes): set, so that it does not grow to tcp_rmem max and the server's
+#: backlog overflows sooner; not tiny, so that its drain at the end is fast (a 4 KiB window crawls)
+STUCK_RCVBUF = 256 << 10
 
 
 class _Source:
@@ -271,7 +272,7 @@ def bench_latency(tmp: Path, seconds: float) -> None:
 # ---------------------------------------------------------------- 3: a stuck client, in process
 
 
-def bench_stuck_calls(n: int, size: int = 20_000) -> None:
+def bench_stuck_calls(n: int, size: int = 2_000) -> None:
     view = LiveView(LiveConfig(port=0))
     topic, ros_type = "/camera/color", "sensor_msgs/msg/Image"
     view.advertise({topic: ros_type})
@@ -357,7 +358,7 @@ def main() -> int:
         tmp = Path(d)
         bench_cpu(tmp, seconds, passes)
         bench_latency(tmp, seconds)
-        bench_stuck_calls(2_000 if args.quick else 10_000)
+        bench_stuck_calls(6_000 if args.quick else 30_000)
         bench_monitor(tmp, args.host or _free_loopback(), sessions)
     return 0
 

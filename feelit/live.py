@@ -108,6 +108,8 @@ class LiveView:
         self._ctx = foxglove.Context()
         self._server = foxglove.start_server(name="feelit", host=self.config.host, port=self.config.port,
                                              context=self._ctx, message_backlog_size=BACKLOG)
+        #: read once: the server object is busy (and refuses reads) while a stop waits for a client
+        self._port = int(self._server.port)
         self._topics: dict[str, _Topic] = {}
         self._lock = threading.Lock()
         self._stopping: threading.Thread | None = None
@@ -115,7 +117,7 @@ class LiveView:
 
     @property
     def port(self) -> int:
-        return int(self._server.port)
+        return self._port
 
     @property
     def url(self) -> str:
