@@ -1,7 +1,7 @@
 """The live view's cost (issue 16): CPU on top of logging, sample-to-socket latency, a stuck viewer.
 
     python bench/bench_live.py            # 5 interleaved passes of 10 s, 3 probe sessions per row
-    python bench/bench_live.py --quick    # 1 pass of 2 s, 1 probe session per row (the suite runs this)
+    python bench/bench_live.py --quick    # 1 pass of 1.5 s, 1 stuck-client session (the suite runs this)
 
 Measures
 
@@ -287,9 +287,9 @@ def bench_stuck_calls(n: int, size: int = 2_000) -> None:
             t = time.perf_counter()
             view.tap(topic, ros_type, payload, i * 1_000_000)
             durations.append((time.perf_counter() - t) * 1e3)
+        got = client.finish()["counts"].get(topic, 0)  # it reads at last
     finally:
         view.close(linger_s=0.0)
-    got = client.finish()["counts"].get(topic, 0)
     p50, p99 = _percentiles(durations)
     print(f"3. publishing {n:,} messages of {size // 1000} kB to a client that never reads: per call p50 "
           f"{p50 * 1e3:.0f} us, p99 {p99 * 1e3:.0f} us, max {max(durations):.1f} ms; {got:,} of {n:,} reached "
@@ -325,8 +325,8 @@ def _probe_session(log: Path, host: str, stuck: bool) -> tuple[int, dict[str, st
     return p.returncode, meta, figures, (err.strip().splitlines() or [""])[-1]
 
 
-def bench_monitor(tmp: Path, host: str, sessions: int) -> None:
-    for stuck in (False, True):
+def bench_monitor(tmp: Path, host: str, sessions: int, rows: tuple[bool, ...] = (False, True)) -> None:
+    for stuck in rows:
         ok, p50, p99, gmax, got = 0, [], [], [], []
         for i in range(sessions):
             rc, meta, fig, last = _probe_session(tmp / f"probe{int(stuck)}{i}.mcap", host, stuck)
@@ -352,14 +352,15 @@ def main() -> int:
     ap.add_argument("--quick", action="store_true", help="short passes, one session per row")
     ap.add_argument("--host", help="loopback address for the mock UR controller [a free one]")
     args = ap.parse_args()
-    seconds, passes, sessions = (2.0, 1, 1) if args.quick else (10.0, 5, 3)
+    seconds, passes, sessions = (1.5, 1, 1) if args.quick else (10.0, 5, 3)
     print(f"machine: {_machine()}; load average at start {os.getloadavg()[0]:.1f}")
     with tempfile.TemporaryDirectory(prefix="bench_live_") as d:
         tmp = Path(d)
         bench_cpu(tmp, seconds, passes)
         bench_latency(tmp, seconds)
         bench_stuck_calls(6_000 if args.quick else 30_000)
-        bench_monitor(tmp, args.host or _free_loopback(), sessions)
+        # the quick mode runs the stuck-client row only (a probe session takes ~20 s)
+        bench_monitor(tmp, args.host or _free_loopback(), sessions, (True,) if args.quick else (False, True))
     return 0
 
 

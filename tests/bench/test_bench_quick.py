@@ -25,6 +25,10 @@ FIGURES = {
     "bench_estimator.py": [r"touch: RegionBelief\.touch \(model B, exact\) .* [\d.]+ M +[\d.]+ M",
                            r"query: RegionBelief\.class_probs \(model B\) .* [\d.]+ M +[\d.]+ M",
                            r"touch: PopulationBelief\.touch \(model A, mean\) .* [\d.]+ M"],
+    "bench_live.py": [r"1\. live server CPU on top of logging.*: [\d.]+% of one core",
+                      r"2\. latency tap -> client socket .*p50 [\d.]+ ms, p99 [\d.]+ ms",
+                      r"3\. publishing [\d,]+ messages .* max [\d.]+ ms; [\d,]+ of [\d,]+ reached it",
+                      r"4\. monitor loop, .*a stuck client: 1 of 1 sessions completed; tick gap p50 [\d.]+ ms"],
     "bench_logs.py": [r"1\. SessionLog WrenchStamped writes/s .*: [\d,]+/s", r"3\. live session .*logging CPU [\d.]+%",
                       r"4\. replay of a .*= [\d,]+x real time"],
     "bench_friction.py": [r"overall coverage: static [\d.]+ / [\d.]+, kinetic [\d.]+ / [\d.]+",
@@ -53,7 +57,7 @@ def test_bench_quick_runs_and_prints_its_figures(script):
     if script.name == "bench_rtde.py":
         pytest.importorskip("rtde_control")
     args = [sys.executable, str(script), "--quick"]
-    if script.name in ("bench_rtde.py", "bench_monitor.py"):
+    if script.name in ("bench_rtde.py", "bench_monitor.py", "bench_live.py"):
         args += ["--host", free_ur_host()]
     env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
     r = subprocess.run(args, capture_output=True, text=True, timeout=400, cwd=ROOT, env=env,
