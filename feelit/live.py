@@ -21,8 +21,12 @@ everything else             every message (events, results, beliefs, map clouds,
 
 The control loop never waits for a viewer: the tap runs on the log's writer thread, does
 nothing for a channel nobody subscribed to, and the SDK queues each client's messages in a
-bounded backlog and drops what a slow or stuck client cannot take. The server binds to
-loopback unless told otherwise (a non-loopback address must be asked for explicitly).
+bounded backlog (:data:`BACKLOG` messages) and drops the oldest when a slow or stuck client
+cannot take them; the publishing call returns in microseconds whatever the client does
+(tests/system/test_live_stuck.py, bench/bench_live.py). Closing the view does not wait for such
+a client either (the SDK's own ``stop()`` would, for ever: see :meth:`LiveView.close`). The
+server binds to loopback unless told otherwise (a non-loopback address must be asked for
+explicitly).
 """
 from __future__ import annotations
 
@@ -32,7 +36,8 @@ import threading
 from dataclasses import dataclass
 from typing import Any
 
-__all__ = ["LiveView", "LiveConfig", "parse_live_address", "THROTTLE_HZ", "SESSION_TOPICS", "STOP_TIMEOUT_S"]
+__all__ = ["LiveView", "LiveConfig", "parse_live_address", "THROTTLE_HZ", "SESSION_TOPICS", "STOP_TIMEOUT_S",
+           "LATCHED"]
 
 log = logging.getLogger(__name__)
 
@@ -43,6 +48,10 @@ BACKLOG = 1024
 #: how long :meth:`LiveView.close` waits for the server to stop (s): a client that reads takes its close
 #: frame within milliseconds on loopback, one across a network within a round trip or two
 STOP_TIMEOUT_S = 2.0
+#: topics whose latest message a viewer that subscribes late gets at once (re-sent on a subscription): the
+#: log's latched ``/tf_static`` (written once, at the start: without it a late viewer cannot place the map or
+#: the sensor) and the camera images (taken in bursts, while mapping; a viewer shows the latest one anyway)
+LATCHED: frozenset[str] = frozenset({"/tf_static", "/camera/color", "/camera/labels_color"})
 #: the probing session's topics, advertised when the view starts (others appear with their first message)
 SESSION_TOPICS: dict[str, str] = {
     "/probe/events": "feelit_msgs/msg/ProbeEvent", "/probe/result": "feelit_msgs/msg/ProbeResult",
@@ -92,6 +101,20 @@ class _Topic:
     last_ns: int = -(1 << 62)
     sent: int = 0
     skipped: int = 0
+    #: the latest message (bytes, log time) of a :data:`LATCHED` topic
+    latest: tuple[bytes, int] | None = None
+
+
+class _Listener:
+    """The SDK's server listener: notes subscriptions to latched topics (called on the server's thread;
+    the re-send happens on the tap's thread, see :meth:`LiveView.tap`)."""
+
+    def __init__(self) -> None:
+        self.pending: set[str] = set()
+
+    def on_subscribe(self, client: Any, channel: Any) -> None:
+        if channel.topic in LATCHED:
+            self.pending.add(channel.topic)
 
 
 class LiveView:
@@ -106,8 +129,10 @@ class LiveView:
         self._fg = foxglove
         self._schema = schema
         self._ctx = foxglove.Context()
+        self._listener = _Listener()
         self._server = foxglove.start_server(name="feelit", host=self.config.host, port=self.config.port,
-                                             context=self._ctx, message_backlog_size=BACKLOG)
+                                             context=self._ctx, message_backlog_size=BACKLOG,
+                                             server_listener=self._listener)
         #: read once: the server object is busy (and refuses reads) while a stop waits for a client
         self._port = int(self._server.port)
         self._topics: dict[str, _Topic] = {}
@@ -140,7 +165,11 @@ class LiveView:
 
     def tap(self, topic: str, ros_type: str, data: bytes, log_time_ns: int) -> None:
         """One record the log wrote: send its bytes to the viewers subscribed to ``topic``."""
+        if self._listener.pending:
+            self._resend_latched()
         t = self._topic(topic, ros_type)
+        if topic in LATCHED:
+            t.latest = (data, log_time_ns)
         if not t.channel.has_sinks():
             return
         if t.min_gap_ns and log_time_ns - t.last_ns < t.min_gap_ns:
@@ -149,6 +178,16 @@ class LiveView:
         t.last_ns = log_time_ns
         t.sent += 1
         t.channel.log(data, log_time=log_time_ns)
+
+    def _resend_latched(self) -> None:
+        """Send the latest message of each latched topic a viewer subscribed to since the last call (to
+        every subscriber of that topic: a repeated static transform or image is harmless)."""
+        pending = self._listener.pending
+        for topic in list(pending):
+            pending.discard(topic)
+            t = self._topics.get(topic)
+            if t is not None and t.latest is not None:
+                t.channel.log(t.latest[0], log_time=t.latest[1])
 
     def advertise(self, topics: dict[str, str]) -> None:
         """Create the channels of ``topics`` (topic -> ROS type) now, before their first message, so a

@@ -54,6 +54,7 @@ class StuckClient:
                 (ch,) = [c for c in m["channels"] if c["topic"] == topic]
                 break
         self.ws.send(json.dumps({"op": "subscribe", "subscriptions": [{"id": 1, "channelId": ch["id"]}]}))
+        self.payloads: list[bytes] = []
         t0 = time.monotonic()
         while not view.subscribed(topic):
             assert time.monotonic() - t0 < 20, "the subscription did not reach the server"
@@ -69,6 +70,7 @@ class StuckClient:
                 msg = self.ws.recv(timeout=2.0)
                 if isinstance(msg, bytes) and msg[0] == 0x01:  # opcode, subscription id, log time, payload
                     got.append(int.from_bytes(msg[13:21], "little"))
+                    self.payloads.append(bytes(msg[13:]))
         except (TimeoutError, ConnectionClosed):
             pass
         self.ws.close()
@@ -173,3 +175,33 @@ def test_the_log_keeps_every_record_while_a_viewer_is_stuck(tmp_path):
         assert 0 < len(got) <= BACKLOG + (_tcp_wmem_max() + 2 * RCVBUF) // img.nbytes + 2 < n_written
     finally:
         view.close(linger_s=0.0)
+
+
+def test_a_viewer_that_subscribes_late_gets_the_static_transforms(tmp_path):
+    """/tf_static is written once, when recording starts; a viewer that connects later still gets it
+    (re-sent on its subscription, with the next record the view is handed), once, the log's own bytes."""
+    from drivers.types import WrenchSample
+    from logs import SessionLog
+    from logs import messages as M
+
+    view = LiveView(LiveConfig(port=0))
+    written: list[tuple[str, bytes]] = []
+
+    def tap(topic: str, ros_type: str, data: bytes, t: int) -> None:
+        written.append((topic, data))
+        view.tap(topic, ros_type, data, t)
+
+    try:
+        slog = SessionLog(tmp_path / "tf.mcap")
+        slog.add_tap(tap)
+        tf = M.TFMessage((M.TransformStamped(10**9, "base", "map", (0.1, 0.2, 0.3), (0.0, 0.0, 0.0, 1.0)),))
+        slog.write("/tf_static", tf, 10**9)
+        assert slog.flush()
+        client = StuckClient(view, "/tf_static")  # subscribes after the message went out
+        slog.log_wrench(WrenchSample(3 * 10**9, 0, (0.0, 0.0, 1.0), (0.0, 0.0, 0.0)))  # the next record
+        slog.close()
+        client.drain()
+    finally:
+        view.close(linger_s=0.0)
+    static = [d for topic, d in written if topic == "/tf_static"]
+    assert len(static) == 1 and client.payloads == static
