@@ -123,7 +123,11 @@ def _client(url: str, conn: Any, stop: Any, stuck_on: frozenset[str] | None, rec
     from websockets.sync.client import connect
 
     host, _, port = url.removeprefix("ws://").rpartition(":")
-    sock = socket.create_connection((host, int(port)), timeout=20)
+    try:
+        sock = socket.create_connection((host, int(port)), timeout=20)
+    except OSError as e:  # the session ended (or failed) before the client came up
+        conn.send({"counts": {}, "cpu_s": 0.0, "recs": [], "error": str(e)})
+        return
     if stuck_on is not None:
         sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, STUCK_RCVBUF)
     subs: dict[int, str] = {}
@@ -195,7 +199,10 @@ class Client:
         while time.monotonic() - t0 < timeout_s:
             if not self._conn.poll(0.2):
                 continue
-            m = self._conn.recv()
+            try:
+                m = self._conn.recv()
+            except EOFError:
+                break
             if "counts" in m:
                 self._p.join(10)
                 return m
@@ -337,7 +344,9 @@ def bench_monitor(tmp: Path, host: str, sessions: int, rows: tuple[bool, ...] = 
                 gmax.append(float(meta["loop_max_gap_ms"]))
             elif rc != 0:
                 print(f"   session failed (exit {rc}): {last[:200]}")
-            if fig is not None:
+            if fig is not None and "error" in fig:
+                print(f"   the stuck client did not connect: {fig['error']}")
+            elif fig is not None:
                 got.append(sum(fig["counts"].values()))
         nan = float("nan")
         print(f"4. monitor loop, feelit probe --mock --live, {'a stuck client' if stuck else 'no client    '}: "

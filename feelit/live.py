@@ -105,16 +105,21 @@ class _Topic:
     latest: tuple[bytes, int] | None = None
 
 
-class _Listener:
-    """The SDK's server listener: notes subscriptions to latched topics (called on the server's thread;
-    the re-send happens on the tap's thread, see :meth:`LiveView.tap`)."""
+def _listener() -> Any:
+    """The SDK's server listener (its ``ServerListener``, whose other callbacks do nothing): notes
+    subscriptions to latched topics in ``pending``, on the server's thread; the re-send happens on
+    the tap's thread (:meth:`LiveView.tap`)."""
+    from foxglove.websocket import ServerListener
 
-    def __init__(self) -> None:
-        self.pending: set[str] = set()
+    class _Listener(ServerListener):
+        def __init__(self) -> None:
+            self.pending: set[str] = set()
 
-    def on_subscribe(self, client: Any, channel: Any) -> None:
-        if channel.topic in LATCHED:
-            self.pending.add(channel.topic)
+        def on_subscribe(self, client: Any, channel: Any) -> None:
+            if channel.topic in LATCHED:
+                self.pending.add(channel.topic)
+
+    return _Listener()
 
 
 class LiveView:
@@ -129,7 +134,7 @@ class LiveView:
         self._fg = foxglove
         self._schema = schema
         self._ctx = foxglove.Context()
-        self._listener = _Listener()
+        self._listener = _listener()
         self._server = foxglove.start_server(name="feelit", host=self.config.host, port=self.config.port,
                                              context=self._ctx, message_backlog_size=BACKLOG,
                                              server_listener=self._listener)
@@ -170,10 +175,10 @@ class LiveView:
         t = self._topic(topic, ros_type)
         if topic in LATCHED:
             t.latest = (data, log_time_ns)
-        if not t.channel.has_sinks():
-            return
-        if t.min_gap_ns and log_time_ns - t.last_ns < t.min_gap_ns:
+        if t.min_gap_ns and log_time_ns - t.last_ns < t.min_gap_ns:  # first: no call into the SDK
             t.skipped += 1
+            return
+        if not t.channel.has_sinks():
             return
         t.last_ns = log_time_ns
         t.sent += 1
