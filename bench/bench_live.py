@@ -55,6 +55,7 @@ from bench_monitor import _free_loopback  # noqa: E402
 from drivers.base import Subscription  # noqa: E402
 from drivers.types import WrenchSample  # noqa: E402
 from feelit.live import SESSION_TOPICS, LiveConfig, LiveView  # noqa: E402
+from feelit.live_layout import LAYOUT_TOPICS  # noqa: E402
 from feelit.session_log import StreamRecorder, static_transforms  # noqa: E402
 from logs import SessionLog, open_log  # noqa: E402
 
@@ -113,9 +114,10 @@ def _streams(seconds: float, slog: SessionLog | None) -> tuple[float, float, int
 # ---------------------------------------------------------------- the client process
 
 
-def _client(url: str, conn: Any, stop: Any, stuck_on: frozenset[str] | None, record: bool) -> None:
+def _client(url: str, conn: Any, stop: Any, stuck_on: frozenset[str] | None, record: bool,
+            only: frozenset[str] | None = None) -> None:
     """A Foxglove WebSocket client (``websockets``): subscribes to every channel the server
-    advertises and receives until ``stop`` is set; ``stuck_on``: stop reading once subscribed to all
+    advertises (``only`` these topics, if given) and receives until ``stop`` is set; ``stuck_on``: stop reading once subscribed to all
     of these topics, until ``stop`` (then drain what is left). Sends back a dict of figures."""
     import struct
 
@@ -143,6 +145,8 @@ def _client(url: str, conn: Any, stop: Any, stuck_on: frozenset[str] | None, rec
                 if m.get("op") == "advertise":
                     new = []
                     for ch in m["channels"]:
+                        if only is not None and ch["topic"] not in only:
+                            continue
                         sid = len(subs) + 1
                         subs[sid] = ch["topic"]
                         new.append({"id": sid, "channelId": ch["id"]})
@@ -177,12 +181,14 @@ def _client(url: str, conn: Any, stop: Any, stuck_on: frozenset[str] | None, rec
 class Client:
     """A :func:`_client` in a separate (spawned) process."""
 
-    def __init__(self, url: str, *, stuck_on: set[str] | None = None, record: bool = False) -> None:
+    def __init__(self, url: str, *, stuck_on: set[str] | None = None, record: bool = False,
+                 only: frozenset[str] | None = None) -> None:
         ctx = mp.get_context("spawn")
         self._conn, child = ctx.Pipe()
         self._stop = ctx.Event()
         stuck = None if stuck_on is None else frozenset(stuck_on)
-        self._p = ctx.Process(target=_client, args=(url, child, self._stop, stuck, record), daemon=True)
+        self._p = ctx.Process(target=_client, args=(url, child, self._stop, stuck, record, only),
+                              daemon=True)
         self._p.start()
 
     def wait_subscribed(self, topics: set[str], timeout_s: float = 60.0) -> None:
@@ -213,15 +219,16 @@ class Client:
 # ---------------------------------------------------------------- 1 and 2: CPU and latency
 
 
-def _live_pass(tmp: Path, seconds: float, latency: bool) -> tuple[float, float, int, dict, dict[tuple[str, int], int]]:
+def _live_pass(tmp: Path, seconds: float, latency: bool, only: frozenset[str] | None = None
+               ) -> tuple[float, float, int, dict, dict[tuple[str, int], int]]:
     """The streams logged and served to one client; (cpu s, wall s, log drops, client figures,
     handed) where ``handed`` maps (topic, log time) to the tap's hand-over time (latency pass)."""
     view = LiveView(LiveConfig(port=0))
     view.advertise(SESSION_TOPICS)
-    client = Client(view.url, record=latency)
+    client = Client(view.url, record=latency, only=only)
     handed: dict[tuple[str, int], int] = {}
     try:
-        client.wait_subscribed(set(SESSION_TOPICS))
+        client.wait_subscribed(set(SESSION_TOPICS) if only is None else set(SESSION_TOPICS) & only)
         slog = SessionLog(tmp / "live.mcap", overwrite=True)
         if latency:
             def tap(topic: str, ros_type: str, data: bytes, log_time_ns: int) -> None:
@@ -243,26 +250,31 @@ def _percentiles(values: list[float]) -> tuple[float, float]:
 
 
 def bench_cpu(tmp: Path, seconds: float, passes: int) -> None:
-    base, logged, live, client_cpu, sent = [], [], [], [], []
+    """Interleaved passes: no log, log alone, log + live with a client on every channel, log + live
+    with a client on the shipped layout's topics (what Foxglove subscribes to with that layout)."""
+    rows: dict[str, list[float]] = {k: [] for k in ("base", "log", "all", "layout", "client_all", "client_layout",
+                                                    "sent_all", "sent_layout")}
     drops = 0
     for _ in range(passes):
         c, w, _d = _streams(seconds, None)
-        base.append(c / w)
+        rows["base"].append(c / w)
         c, w, d = _streams(seconds, SessionLog(tmp / "log.mcap", overwrite=True))
-        logged.append(c / w)
+        rows["log"].append(c / w)
         drops += d
-        c, w, d, fig, _ = _live_pass(tmp, seconds, latency=False)
-        live.append(c / w)
-        drops += d
-        client_cpu.append(fig["cpu_s"] / w)
-        sent.append(sum(fig["counts"].values()) / w)
-    log_share = statistics.median(b - a for a, b in zip(base, logged))
-    live_share = statistics.median(b - a for a, b in zip(logged, live))
-    print(f"1. live server CPU on top of logging, 1 kHz F/T + 500 Hz arm, one client subscribed to every channel "
-          f"(client in a separate process): {live_share:.1%} of one core  (goal < 2%); logging alone "
-          f"{log_share:.1%}; the client process {statistics.median(client_cpu):.1%}; "
-          f"{statistics.median(sent):,.0f} messages/s reached the client; {drops} log drops; "
-          f"median of {passes} interleaved pass{'es' if passes > 1 else ''} of {seconds:.0f} s")
+        for key, only in (("all", None), ("layout", frozenset(LAYOUT_TOPICS))):
+            c, w, d, fig, _ = _live_pass(tmp, seconds, latency=False, only=only)
+            rows[key].append(c / w)
+            rows["client_" + key].append(fig["cpu_s"] / w)
+            rows["sent_" + key].append(sum(fig["counts"].values()) / w)
+            drops += d
+    log_share = statistics.median(b - a for a, b in zip(rows["base"], rows["log"]))
+    for key, what in (("all", "every channel"), ("layout", "the layout's topics")):
+        share = statistics.median(b - a for a, b in zip(rows["log"], rows[key]))
+        print(f"1. live server CPU on top of logging, 1 kHz F/T + 500 Hz arm, one client subscribed to {what} "
+              f"(client in a separate process): {share:.1%} of one core  (goal < 2%); logging alone "
+              f"{log_share:.1%}; the client process {statistics.median(rows['client_' + key]):.1%}; "
+              f"{statistics.median(rows['sent_' + key]):,.0f} messages/s reached the client; {drops} log drops; "
+              f"median of {passes} interleaved pass{'es' if passes > 1 else ''} of {seconds:.0f} s")
 
 
 def bench_latency(tmp: Path, seconds: float) -> None:
