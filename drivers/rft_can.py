@@ -60,6 +60,19 @@ __all__ = [
 
 log = logging.getLogger(__name__)
 
+def _now_pair(clock: Clock) -> tuple[int, float]:
+    """The driver clock's ns and the wall clock's s at one instant: read between two clock reads no
+    more than 50 us apart (a thread preempted between the two reads would shift every stamp)."""
+    a = clock.monotonic_ns()
+    for _ in range(4):
+        w = time.time()
+        b = clock.monotonic_ns()
+        if b - a < 50_000:
+            return (a + b) // 2, w
+        a = b
+    return b, w
+
+
 #: an interface receive stamp older than this (s) is not trusted (a stale or unsynchronised clock):
 #: the sample is then stamped on arrival
 _MAX_STAMP_AGE_S = 0.5
@@ -372,7 +385,7 @@ class RFTSensor(ForceTorqueSensor):
             return out
         feed = self._dec.feed
         factor = real_time_factor(self.clock)
-        now_ns, now_wall = self.clock.monotonic_ns(), time.time()
+        now_ns, now_wall = _now_pair(self.clock)
         while msg is not None:
             if not (msg.is_error_frame or msg.is_remote_frame):
                 r = feed(msg.arbitration_id, msg.data)
@@ -380,6 +393,9 @@ class RFTSensor(ForceTorqueSensor):
                     f, t, st = r[1]
                     stamp = None
                     age_s = now_wall - msg.timestamp
+                    if age_s < 0.0:  # received while this read drained the bus: take "now" again
+                        now_ns, now_wall = _now_pair(self.clock)
+                        age_s = now_wall - msg.timestamp
                     if factor is not None and 0.0 <= age_s < _MAX_STAMP_AGE_S:
                         stamp = now_ns - int(age_s * 1e9 * factor)
                     out.append(RawWrench(f, t, None, st, stamp))

@@ -222,9 +222,11 @@ class SafetyConfig:
     #: pause Python's garbage collector during a probe (probe.realtime.quiet_gc)
     pause_gc: bool = True
     #: SCHED_FIFO priority of the monitor thread, the F/T reader and the arm state poller during a
-    #: session (probe.realtime.rt_thread); 0 = normal scheduling. Where the OS refuses it, one
-    #: warning and normal priority
-    rt_priority: int = 50
+    #: session (probe.realtime.rt_thread); 0 = normal scheduling (the default). Where the OS refuses
+    #: it, one warning and normal priority. Off by default: on the mock cell, whose controller and
+    #: sensor share the host, a real-time client starved them (1 demo of 5 aborted stale_ft with 50,
+    #: 0 of 3 with 0); on a real arm's PC (controller elsewhere) set it, e.g. 50, with an rtprio limit
+    rt_priority: int = 0
     #: the arm is the mock cell on this host (its controller shares the host, and it may run faster
     #: than real time): the staleness limits may then be relaxed up to MOCK_CELL_STALE_MAX_S.
     #: `feelit probe` refuses it on a real arm
