@@ -7,9 +7,9 @@ staleness limit and than the 100 ms RTDE watchdog. Reference counting frees ever
 not cyclic, and the monitor loop allocates no cyclic garbage per tick, so pausing the collector
 for the few tens of seconds of a probe costs a little memory and nothing else.
 
-:func:`quiet_gc`: collect once (before anything moves), freeze what survived (start-up objects,
-a loaded map: never scanned again), and disable the automatic collector for the block; at the
-end re-enable it and unfreeze. The interpreter's thread switch interval is also lowered to
+:func:`quiet_gc`: collect the young generations once (before anything moves; a few ms), freeze
+what survived (start-up objects, a loaded map: never scanned again), and disable the automatic
+collector for the block; at the end re-enable it and unfreeze. The interpreter's thread switch interval is also lowered to
 0.5 ms for the block (the default 5 ms lets a busy driver or logger thread keep the interpreter
 lock for 5 ms after the monitor's sleep ended). ``bench/bench_monitor.py`` measures the tick gaps
 with and without it.
@@ -43,7 +43,11 @@ def quiet_gc(enabled: bool = True) -> Iterator[None]:
     interval = sys.getswitchinterval()
     sys.setswitchinterval(min(interval, SWITCH_INTERVAL_S))
     t0 = time.perf_counter()
-    gc.collect()
+    # the young generations only: a full collection of a large heap (a client that loaded open3d and
+    # a map) holds every thread for 0.1-0.5 s, the RTDE watchdog's kicker among them, which then
+    # lets the controller stop the program under the resting arm (seen in a test session). What is
+    # old is frozen as it is: its garbage waits until the probe ends and the collector runs again
+    gc.collect(1)
     gc.freeze()
     gc.disable()
     log.debug("garbage collector paused for the probe (collect + freeze %.1f ms, %d objects frozen)",
