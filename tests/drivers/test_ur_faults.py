@@ -92,8 +92,10 @@ def test_silent_stream_is_connection_lost_not_a_hang(how):
                     arm.state()
                     time.sleep(0.005)
             waited = time.monotonic() - t0
-            # 0.3 s limit, checked every 0.2 ms once 20 ms passed without a sample; 0.6 s of slack for load
-            assert 0.3 <= waited < 0.9
+            # 0.3 s limit from the last sample, checked every 0.2 ms once 20 ms passed without one; the
+            # last sample may precede t0 by a period (2 ms) plus the fault request's round trip to the
+            # mock's process (a few ms: 0.296 s was seen), hence 20 ms below; 0.6 s of slack for load above
+            assert 0.28 <= waited < 0.9
             ctl.freeze_stream(False) if how == "freeze_stream" else ctl.silence(0)
             time.sleep(0.05)
             with pytest.raises(ConnectionLost):  # sticky: the stream coming back does not revive this URArm
