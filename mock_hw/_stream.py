@@ -16,7 +16,7 @@ from typing import Callable, Sequence, TypeVar
 
 _S = TypeVar("_S", bound="StreamingSensorMock")
 
-from drivers.clock import Clock, MonotonicClock
+from drivers.clock import Clock, MonotonicClock, real_time_factor
 
 from .faults import Faults
 
@@ -29,12 +29,6 @@ _POLL_S = 0.05
 #: the mock's clock); further behind, it skips ahead. A late sample carries the world's value at the
 #: time it is sent (a hold over the stall): the count and the rate stay the device's
 _MAX_LAG_S = 1.0
-
-
-def _rate(clock: Clock) -> float:
-    """Mock-clock seconds per real second (a ScaledClock's factor; 1 for real time)."""
-    f = getattr(clock, "factor", 1.0)
-    return float(f) if isinstance(f, (int, float)) and f > 0 else 1.0
 
 
 class StreamingSensorMock:
@@ -134,6 +128,7 @@ class StreamingSensorMock:
                 self._wake.clear()
                 continue
             period_ns = int(1e9 / self._stream_rate_hz())
+            real_s_per_ns = 1e-9 / (real_time_factor(clock) or 1.0)  # mock-clock ns -> real seconds
             next_ns = clock.monotonic_ns()
             while self._running.is_set() and self._is_streaming():
                 now = clock.monotonic_ns()
@@ -152,7 +147,7 @@ class StreamingSensorMock:
                 # the device's own timeline: this sample is due at next_ns - period (mock clock); when
                 # this thread runs late, the sample leaves now but carries the time it was due (what a
                 # timestamping interface would record for a device that keeps its rate)
-                self.sample_due_wall_s = time.time() - (now - (next_ns - period_ns)) * 1e-9 / _rate(clock)
+                self.sample_due_wall_s = time.time() - (now - (next_ns - period_ns)) * real_s_per_ns
                 w = self._send_sample()
                 if w is None:
                     continue
