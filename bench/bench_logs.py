@@ -147,17 +147,19 @@ def _live_loop(seconds: float, slog: SessionLog | None, camera: bool = True) -> 
 
 
 def bench_live(tmp: Path, seconds: float, base: tuple[float, float], fast: bool = True, compression: str = "zstd",
-               camera: bool = True) -> tuple[float, float, int]:
-    """CPU share of one core spent on logging: (cpu with logging - cpu of the same loop without) / wall."""
-    p = tmp / f"live{int(fast)}{compression}{int(camera)}.mcap"
+               camera: bool = True, writer: str = "process") -> tuple[float, float, float, int]:
+    """CPU share of one core spent on logging in the logging process, (cpu with logging - cpu of the
+    same loop without) / wall, and in its writer process (0 with ``writer="thread"``)."""
+    p = tmp / f"live{int(fast)}{compression}{int(camera)}{writer}.mcap"
     if p.exists():
         p.unlink()
-    slog = SessionLog(p, fast_cdr=fast, compression=compression)
+    slog = SessionLog(p, fast_cdr=fast, compression=compression, writer=writer)
     cpu, wall = _live_loop(seconds, slog, camera)
     st = slog.stats()
     base_cpu_per_s = base[0] / base[1]
     share = cpu / wall - base_cpu_per_s
-    return share, p.stat().st_size / wall, st.dropped
+    child = (slog.writer_process_cpu_s or 0.0) / wall
+    return share, child, p.stat().st_size / wall, st.dropped
 
 
 def make_long_log(path: Path, seconds: float) -> None:
@@ -247,13 +249,17 @@ def main() -> None:
         base = _live_loop(live_s, None, camera=True)
         base_nocam = _live_loop(live_s, None, camera=False)
         for label, kw, b in (("struct fast path, zstd", {}, base),
+                             ("struct fast path, zstd", {"writer": "thread"}, base),
                              ("struct fast path, zstd, no camera", {"camera": False}, base_nocam),
+                             ("struct fast path, zstd, no camera", {"camera": False, "writer": "thread"}, base_nocam),
                              ("struct fast path, lz4", {"compression": "lz4"}, base),
                              ("mcap_ros2 encoder only, zstd", {"fast": False}, base)):
-            share, bps, dropped = bench_live(tmp, live_s, b, **kw)
-            print(f"3. live session 1 kHz F/T + 500 Hz arm{'' if kw.get('camera', True) else ''}"
-                  f"{' + 5 Hz 640x480 rgb/depth/labels' if kw.get('camera', True) else ''} ({label}), "
-                  f"{live_s:.0f} s: logging CPU {share:.1%} of one core, {bps / 1e6:.2f} MB/s to disk, "
+            share, child, bps, dropped = bench_live(tmp, live_s, b, **kw)
+            where = ("written on a thread of the client" if kw.get("writer") == "thread"
+                     else f"writer process; it used {child:.1%} of a core")
+            print(f"3. live session 1 kHz F/T + 500 Hz arm"
+                  f"{' + 5 Hz 640x480 rgb/depth/labels' if kw.get('camera', True) else ''} ({label}, {where}), "
+                  f"{live_s:.0f} s: logging CPU in the client {share:.1%} of one core, {bps / 1e6:.2f} MB/s to disk, "
                   f"{dropped} dropped  (goal < 5%)")
         p = tmp / "long.mcap"
         t = time.perf_counter()

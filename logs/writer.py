@@ -6,11 +6,15 @@ GIL) and never block.  When the queue is full the item is dropped and counted
 per topic; the counts are logged as a warning and stored in the file at close.
 
 One writer thread serialises (CDR: ``mcap_ros2``'s encoder, with a ``struct``
-fast path for the flat hot types, see :mod:`logs.fastcdr`) and writes through
-the ``mcap`` writer, chunked and zstd-compressed.  Crash safety: the open chunk
+fast path for the flat hot types, see :mod:`logs.fastcdr`) and hands the records
+to the ``mcap`` writer, chunked and zstd-compressed, which by default runs in a
+child process (:mod:`logs.sink`: chunk building, compression and file writes
+then never hold the client's interpreter lock).  Crash safety: the open chunk
 is closed (``mcap.writer.Writer.flush``) at least every ``flush_interval_s``
-(0.5 s) and whenever it exceeds ``chunk_size`` (1 MiB), so after ``kill -9``
-everything but the last ~0.5 s is on disk as complete chunks.  The file is
+(0.5 s) and whenever it exceeds ``chunk_size`` (1 MiB), so after ``kill -9`` of
+the writer everything but the last ~0.5 s is on disk as complete chunks; after
+``kill -9`` of the client, its writer process keeps everything it was sent (up to
+the last ~10 ms batch) and closes the chunk.  The file is
 written as ``NAME.mcap.part`` and renamed to ``NAME.mcap`` on a clean close (also
 on exceptions, SIGINT and SIGTERM), so a crashed session is recognisable by its
 name; ``feelit recover`` rewrites it into a finished file.
@@ -48,11 +52,11 @@ from pathlib import Path
 from typing import Any, Mapping
 
 from mcap.well_known import MessageEncoding, SchemaEncoding
-from mcap.writer import CompressionType, Writer as McapWriter
 
 from drivers.types import ArmState, DeviceInfo, WrenchSample, WrenchStatus
 
 from . import fastcdr, schema
+from .sink import COMPRESSION, REPLY_TIMEOUT_S, ProcessSink, Sink, ThreadSink
 from .messages import (
     ArmStatus,
     JointState,
@@ -155,6 +159,9 @@ class SessionLog:
     :param fast_cdr: use the ``struct`` fast path for flat types (False: ``mcap_ros2`` only).
     :param handle_signals: turn SIGTERM into ``SystemExit`` (main thread only, if SIGTERM
         has its default action) so the file is closed; SIGINT already raises KeyboardInterrupt.
+    :param writer: ``"process"``: chunks, compression and file writes in a child process
+        (:class:`logs.sink.ProcessSink`), off the caller's interpreter lock; ``"thread"``: all on
+        the log's writer thread (:class:`logs.sink.ThreadSink`). The file is the same.
     """
 
     def __init__(
@@ -169,6 +176,7 @@ class SessionLog:
         compression: str = "zstd",
         fast_cdr: bool = True,
         handle_signals: bool = True,
+        writer: str = "process",
     ) -> None:
         self.path = Path(path)
         if self.path.suffix != ".mcap":
@@ -177,9 +185,10 @@ class SessionLog:
             raise ValueError("queue_size must be >= 1")
         if not (0 < flush_interval_s <= 60):
             raise ValueError("flush_interval_s must be in (0, 60]")
-        comp = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}
-        if compression not in comp:
-            raise ValueError(f"compression must be one of {sorted(comp)}, got {compression!r}")
+        if compression not in COMPRESSION:
+            raise ValueError(f"compression must be one of {sorted(COMPRESSION)}, got {compression!r}")
+        if writer not in ("process", "thread"):
+            raise ValueError(f"writer must be 'process' or 'thread', got {writer!r}")
         self.part_path = self.path.with_name(self.path.name + PART_SUFFIX)
         if not overwrite:
             if self.path.exists():
@@ -190,9 +199,14 @@ class SessionLog:
         # validate metadata before touching the disk
         meta = [(n, {k: _meta_value(n, k, v) for k, v in d.items()}) for n, d in (metadata or {}).items()]
 
-        self._fh = open(self.part_path, "wb" if overwrite else "xb")
-        self._mcap = McapWriter(self._fh, chunk_size=chunk_size, compression=comp[compression])
-        self._mcap.start(profile="ros2", library=f"feelit-logs/{_software_version()} {_mcap_library()}")
+        fh = open(self.part_path, "wb" if overwrite else "xb")
+        library = f"feelit-logs/{_software_version()} {_mcap_library()}"
+        self._sink: Sink
+        if writer == "process":
+            fh.close()
+            self._sink = ProcessSink(self.part_path, chunk_size, compression, library)
+        else:
+            self._sink = ThreadSink(fh, chunk_size, compression, library)
         self._fast = fast_cdr
         self._overwrite = overwrite
         self._flush_interval = float(flush_interval_s)
@@ -206,6 +220,7 @@ class SessionLog:
         self._stats = LogStats(path=str(self.path))
         self._closed = False
         self._closing = False
+        self._close_started = False
         self._error: BaseException | None = None
         self._late = 0
         self._close_hooks: list[Any] = []
@@ -432,6 +447,17 @@ class SessionLog:
         return len(self._q)
 
     @property
+    def writer_pid(self) -> int | None:
+        """The writer process's pid (None when writing in this process)."""
+        return getattr(self._sink, "pid", None)
+
+    @property
+    def writer_process_cpu_s(self) -> float | None:
+        """The writer process's CPU time (s), known after :meth:`close`; None when writing in this process."""
+        f = getattr(self._sink, "child_cpu_s", None)
+        return None if f is None else f()
+
+    @property
     def closed(self) -> bool:
         return self._closed
 
@@ -455,11 +481,12 @@ class SessionLog:
             except Exception as e:
                 log.error("%s: a close hook failed: %s", self.path.name, e)
         with self._lock:
-            if self._closed or self._closing:
+            if self._closed or self._close_started:
                 already = True
             else:
                 already = False
-                self._closing = True
+                # (_closing alone may already be set by a writer that failed: its error is raised below)
+                self._close_started = self._closing = True
         if already:
             if self._thread.is_alive() and threading.current_thread() is not self._thread:
                 self._thread.join()
@@ -484,10 +511,7 @@ class SessionLog:
             except (ValueError, OSError):  # pragma: no cover
                 pass
         if self._error is not None:
-            try:
-                self._fh.close()
-            except OSError:
-                pass
+            self._sink.abandon()
             raise OSError(f"session log {self.part_path} failed: {self._error}")
         s = self._stats
         if s.dropped:
@@ -530,6 +554,7 @@ class SessionLog:
                     n += 1
                     if n & 255 == 0 and time.monotonic() - self._last_flush >= self._flush_interval:
                         self._flush_chunk()
+                self._sink.commit()
                 if self._dirty and time.monotonic() - self._last_flush >= self._flush_interval:
                     self._flush_chunk()
                 if self._closing and not q:
@@ -544,15 +569,12 @@ class SessionLog:
 
     def _finish(self) -> None:
         s = self._stats
-        self._mcap.add_metadata("feelit.log_stats", {**s.as_metadata(), "clean_close": "true",
+        self._sink.add_metadata("feelit.log_stats", {**s.as_metadata(), "clean_close": "true",
                                                      "close_reason": getattr(self, "_stop_reason", "closed")})
-        self._mcap.finish()
-        self._fh.flush()
-        os.fsync(self._fh.fileno())
-        self._fh.close()
+        self._sink.finish()
 
     def _flush_chunk(self) -> None:
-        self._mcap.flush()
+        self._sink.flush()
         self._last_flush = time.monotonic()
         self._dirty = False
         self._stats.chunks_flushed += 1
@@ -562,10 +584,10 @@ class SessionLog:
         if ch is None:
             sid = self._schemas.get(ros_type)
             if sid is None:
-                sid = self._mcap.register_schema(ros_type, SchemaEncoding.ROS2,
+                sid = self._sink.register_schema(ros_type, SchemaEncoding.ROS2,
                                                  schema.full_definition(ros_type).encode())
                 self._schemas[ros_type] = sid
-            ch = self._mcap.register_channel(topic, MessageEncoding.CDR, sid,
+            ch = self._sink.register_channel(topic, MessageEncoding.CDR, sid,
                                              {"offered_qos_profiles": offered_qos_profiles(
                                                  latched=topic in LATCHED_TOPICS)})
             self._channels[topic] = ch
@@ -593,7 +615,7 @@ class SessionLog:
         log_time = self._log_clock
         if publish_time > log_time:
             log_time = self._log_clock = publish_time
-        self._mcap.add_message(ch, log_time, data, publish_time, seq)
+        self._sink.add_message(ch, log_time, data, publish_time, seq)
         s = self._stats
         s.messages += 1
         s.messages_by_topic[topic] = s.messages_by_topic.get(topic, 0) + 1
@@ -664,12 +686,16 @@ class SessionLog:
                 return
             self._add(topic, msg.ROS_TYPE, data, log_time, seq)
         elif kind == _META:
-            self._mcap.add_metadata(item[1], item[2])
+            self._sink.add_metadata(item[1], item[2])
         elif kind == _ATT:
             _, name, data, media_type, t = item
-            self._mcap.add_attachment(create_time=0, log_time=t, name=name, media_type=media_type, data=data)
+            self._sink.add_attachment(create_time=0, log_time=t, name=name, media_type=media_type, data=data)
         elif kind == _SYNC:
-            self._flush_chunk()
+            if not self._sink.sync(REPLY_TIMEOUT_S):
+                raise OSError("the log writer process did not confirm a flush")
+            self._last_flush = time.monotonic()
+            self._dirty = False
+            self._stats.chunks_flushed += 1
             item[1].set()
 
     def _handle_arm(self, st: ArmState, prefix: str, frame_id: str) -> None:

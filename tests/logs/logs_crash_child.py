@@ -1,7 +1,8 @@
 """Child process for the crash tests: log raw + live-filtered F/T at 1 kHz (real time) until killed.
 
 Usage: python logs_crash_child.py PATH [handle]   ("handle": rely on SessionLog's own signal handling)
-Prints "seq" lines (flushed) every 50 samples so the parent knows how far it got.
+Prints "writer PID" (the log's writer process) first, then "seq" lines (flushed) every 50 samples so
+the parent knows how far it got.
 """
 import sys
 import time
@@ -19,6 +20,7 @@ def main() -> None:
     cfg = WrenchFilterConfig(cutoff_hz=20.0)
     flt = CausalWrenchFilter(cfg)
     with SessionLog(path) as slog:
+        print(f"writer {slog.writer_pid}", flush=True)  # the parent waits for it after killing this one
         log_filter_config(slog, cfg)
         t0 = time.monotonic_ns()
         i = 0

@@ -5,6 +5,7 @@ import os
 import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -21,10 +22,27 @@ def _run_until(path: Path, min_seq: int) -> tuple[subprocess.Popen, int]:
     last = -1
     assert p.stdout is not None
     for line in p.stdout:
+        if line.startswith("writer "):
+            p.writer_pid = None if line.split()[1] == "None" else int(line.split()[1])  # type: ignore[attr-defined]
+            continue
         last = int(line)
         if last >= min_seq:
             break
     return p, last
+
+
+def _wait_writer_gone(p: subprocess.Popen) -> None:
+    """After the client is killed its writer process writes what it was sent and exits: wait for it."""
+    pid = getattr(p, "writer_pid", None)
+    end = time.monotonic() + 20
+    while pid is not None and Path(f"/proc/{pid}").exists():
+        try:
+            if Path(f"/proc/{pid}/stat").read_text().split(")")[-1].split()[0] == "Z":
+                break
+        except OSError:
+            break
+        assert time.monotonic() < end, "the writer process did not end"
+        time.sleep(0.02)
 
 
 def test_sigkill_loses_at_most_about_a_second(tmp_path, capsys):
@@ -32,6 +50,7 @@ def test_sigkill_loses_at_most_about_a_second(tmp_path, capsys):
     p, reported = _run_until(path, 2000)  # about 2 s of logging
     p.kill()  # SIGKILL: no handler, no atexit, no flush
     p.wait(10)
+    _wait_writer_gone(p)
     assert reported >= 2000
     part = path.with_name("crash.mcap.part")
     assert part.exists() and not path.exists()  # a crashed session is recognisable by its name
@@ -41,8 +60,9 @@ def test_sigkill_loses_at_most_about_a_second(tmp_path, capsys):
     assert not r.complete
     raw = r.wrench("/ft/wrench")
     total = sum(t.count for t in r.topics.values())
-    # the child had logged at least `reported` samples; chunks close every 0.5 s, so at 1 kHz
-    # no more than ~500 (plus writer-thread latency) may be lost; the issue allows ~1 s = 1000
+    # the child had logged at least `reported` samples; its writer process keeps all it was sent
+    # (batches every ~10 ms; with the writer on a thread of the client, chunks close every 0.5 s: at
+    # 1 kHz up to ~500 lost), plus the writer thread's latency on a loaded host; the issue allows ~1 s
     assert raw["seq"][-1] >= reported - 1000
     assert list(raw["seq"]) == list(range(len(raw)))  # nothing lost before the tail
     r.close()
