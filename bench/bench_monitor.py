@@ -102,6 +102,7 @@ def main() -> int:
             for pause in ((True,) if args.quick else settings):
                 codes, p50, p99, gmax, aborts = [], [], [], [], []
                 threads: dict[str, list[float]] = {}
+                causes: list[dict[str, float]] = []
                 t0 = time.monotonic()
                 for i in range(n):
                     rc, meta, last = _session(Path(tmp) / f"s{i}.mcap", pause, host)
@@ -113,6 +114,8 @@ def main() -> int:
                             p50.append(float(meta["loop_p50_gap_ms"]))
                             p99.append(float(meta["loop_p99_gap_ms"]))
                         gmax.append(float(meta.get("loop_max_gap_ms", "nan")))
+                        if "loop_gap_causes_ms" in meta:
+                            causes.append(json.loads(meta["loop_gap_causes_ms"]))
                         for name, pct in json.loads(meta.get("loop_thread_cpu_pct", "{}")).items():
                             threads.setdefault(_thread_group(name), []).append(float(pct))
                     elif rc != 0:
@@ -128,6 +131,19 @@ def main() -> int:
                     print("  client threads during a probe (median % of one core): "
                           + ", ".join(f"{k} {m:.1f}" for m, k in top)
                           + f"; all threads {sum(m for m, _ in top):.1f}")
+                if causes:
+                    worst = max(causes, key=lambda c: c["longest_gap"])
+                    print(f"  where the longest gap went (worst session, ms): {worst['longest_gap']:.1f} = the period + "
+                          f"{worst['longest_gap_cpu']:.1f} own CPU + {worst['longest_gap_os_wait']:.1f} waiting for a "
+                          f"core + {worst['longest_gap_lock_wait']:.1f} waiting for the interpreter lock + "
+                          f"{worst['longest_gap_blocked']:.1f} blocked in a call")
+                    print("  per session, the longest wait for a core / for the interpreter lock / in a call (ms): "
+                          f"median {statistics.median(c['max_os_wait'] for c in causes):.1f} / "
+                          f"{statistics.median(c['max_lock_wait'] for c in causes):.1f} / "
+                          f"{statistics.median(c['max_blocked'] for c in causes):.1f}, worst "
+                          f"{max(c['max_os_wait'] for c in causes):.1f} / "
+                          f"{max(c['max_lock_wait'] for c in causes):.1f} / "
+                          f"{max(c['max_blocked'] for c in causes):.1f}")
     finally:
         stop.set()
         if busy is not None:

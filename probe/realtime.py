@@ -25,7 +25,8 @@ import threading
 import time
 from typing import Iterator
 
-__all__ = ["quiet_gc", "SWITCH_INTERVAL_S", "thread_cpu_s", "cpu_share", "rt_thread", "set_rt_priority"]
+__all__ = ["quiet_gc", "SWITCH_INTERVAL_S", "thread_cpu_s", "cpu_share", "rt_thread", "set_rt_priority",
+           "ThreadSchedStat", "GapCauses"]
 
 #: the interpreter's thread switch interval during a probe (CPython's default is 5 ms)
 SWITCH_INTERVAL_S = 0.0005
@@ -146,3 +147,102 @@ def rt_thread(priority: int, what: str = "probe monitor") -> Iterator[bool]:
             except OSError:
                 log.warning("%s: could not restore the thread's scheduling policy", what)
 
+
+
+class ThreadSchedStat:
+    """The calling thread's scheduler accounting, from Linux's ``/proc/thread-self/schedstat``:
+    nanoseconds it ran on a CPU and nanoseconds it was runnable but waited for one (the OS gave the
+    core to another process or thread). A thread that waits for the interpreter lock sleeps on a
+    condition variable, so it shows in neither. Read with one ``pread`` (about 2 us).
+
+    :attr:`available` is False where the file does not exist (not Linux, no ``CONFIG_SCHED_INFO``);
+    :meth:`read` then returns None."""
+
+    def __init__(self) -> None:
+        try:
+            self._fd: int | None = os.open("/proc/thread-self/schedstat", os.O_RDONLY)
+        except (OSError, AttributeError):
+            self._fd = None
+        if self._fd is not None and self.read() is None:
+            self.close()
+
+    @property
+    def available(self) -> bool:
+        return self._fd is not None
+
+    def read(self) -> tuple[int, int] | None:
+        """``(on_cpu_ns, runqueue_wait_ns)`` since the thread started, or None."""
+        fd = self._fd
+        if fd is None:
+            return None
+        try:
+            f = os.pread(fd, 96, 0).split()
+            return int(f[0]), int(f[1])
+        except (OSError, ValueError, IndexError):
+            return None
+
+    def close(self) -> None:
+        if self._fd is not None:
+            os.close(self._fd)
+            self._fd = None
+
+
+class GapCauses:
+    """Where the time between two monitor ticks went.
+
+    A gap (wake-up to wake-up) is the loop's **work** (from one wake-up to the next sleep: the
+    tick's checks and commands, and whatever the phase does between ticks) plus its **sleep**. Each
+    part is split with :class:`ThreadSchedStat` readings at both ends into the monitor's own CPU
+    time, its **OS wait** (runnable, not given a core: another process, or a thread of higher
+    priority) and the rest. The rest of the sleep beyond the period is the **lock wait**: the
+    monitor was woken but another thread of this process held the interpreter lock (running, or
+    itself preempted), plus the timer's latency (tens of microseconds). The rest of the work is
+    **blocked**: a command waiting for the controller's reply, or the lock taken away inside the
+    tick. Allocation-free per tick (ints only)."""
+
+    def __init__(self, period_s: float) -> None:
+        self.period_ns = int(period_s * 1e9)
+        self.max_os_wait_ns = 0  #: the most OS wait in one gap
+        self.max_lock_wait_ns = 0  #: the longest lock wait after one sleep
+        self.max_blocked_ns = 0  #: the longest blocked time in one work span
+        self.os_wait_ns = 0  #: summed over every gap
+        self.lock_wait_ns = 0  #: summed over every sleep
+        #: the longest gap's parts (ns): gap, work CPU, work OS wait, blocked, sleep OS wait, lock wait
+        self.longest = (0, 0, 0, 0, 0, 0)
+        self._woke: tuple[int, int, int] | None = None  # (t, cpu, os) at the last wake-up
+        self._slept: tuple[int, int, int] | None = None  # ... when the last sleep started
+
+    def before_sleep(self, now_ns: int, sched: tuple[int, int] | None) -> None:
+        self._slept = None if sched is None else (now_ns, sched[0], sched[1])
+
+    def after_wake(self, now_ns: int, sched: tuple[int, int] | None) -> None:
+        woke, slept = self._woke, self._slept
+        self._woke = None if sched is None else (now_ns, sched[0], sched[1])
+        self._slept = None
+        if woke is None or slept is None or sched is None or not woke[0] <= slept[0] <= now_ns:
+            return
+        w_cpu, w_os = slept[1] - woke[1], slept[2] - woke[2]
+        blocked = slept[0] - woke[0] - w_cpu - w_os
+        s_cpu, s_os = sched[0] - slept[1], sched[1] - slept[2]
+        lock = now_ns - slept[0] - self.period_ns - s_cpu - s_os
+        blocked, lock = max(blocked, 0), max(lock, 0)
+        os_wait = w_os + s_os
+        self.os_wait_ns += os_wait
+        self.lock_wait_ns += lock
+        self.max_os_wait_ns = max(self.max_os_wait_ns, os_wait)
+        self.max_lock_wait_ns = max(self.max_lock_wait_ns, lock)
+        self.max_blocked_ns = max(self.max_blocked_ns, blocked)
+        gap = now_ns - woke[0]
+        if gap > self.longest[0]:
+            self.longest = (gap, w_cpu + s_cpu, w_os, blocked, s_os, lock)
+
+    def summary_ms(self) -> dict[str, float]:
+        """The figures in ms (0.01 ms), for the probe's metadata (``loop_gap_causes_ms``)."""
+        g, cpu, w_os, blocked, s_os, lock = (round(v * 1e-6, 2) for v in self.longest)
+        return {"longest_gap": g, "longest_gap_cpu": cpu, "longest_gap_os_wait": round(w_os + s_os, 2),
+                "longest_gap_blocked": blocked, "longest_gap_lock_wait": lock,
+                "max_os_wait": round(self.max_os_wait_ns * 1e-6, 2),
+                "max_lock_wait": round(self.max_lock_wait_ns * 1e-6, 2),
+                "max_blocked": round(self.max_blocked_ns * 1e-6, 2),
+                "total_os_wait": round(self.os_wait_ns * 1e-6, 2),
+                "total_lock_wait": round(self.lock_wait_ns * 1e-6, 2)}

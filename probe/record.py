@@ -117,9 +117,10 @@ def _target_json(t: Target) -> str:
 
 def probe_metadata(probe_id: int, config: ProbeConfig, target: Target, *, force: bool, aborted: str,
                    data: ProbeData | None, wrench_topic: str = WRENCH_TOPIC,
-                   loop: tuple[int, int, float, float, float, dict[str, float]] | None = None) -> dict[str, str]:
+                   loop: tuple[Any, ...] | None = None) -> dict[str, str]:
     """The ``feelit.probe.<id>`` metadata of one probe (``loop``: ticks, late ticks, longest, median and
-    99th-percentile gap between monitor ticks in ms, and each thread's share of a core in %)."""
+    99th-percentile gap between monitor ticks in ms, then optionally each thread's share of a core
+    in % and where the gaps' time went in ms, see ``probe.realtime.GapCauses``)."""
     meta: dict[str, str] = {
         "record_format": str(RECORD_FORMAT),
         "wrench_topic": wrench_topic,
@@ -134,6 +135,8 @@ def probe_metadata(probe_id: int, config: ProbeConfig, target: Target, *, force:
                     loop_p50_gap_ms=f"{loop[3]:.3f}", loop_p99_gap_ms=f"{loop[4]:.3f}")
         if loop[5:]:
             meta["loop_thread_cpu_pct"] = json.dumps(loop[5])
+        if loop[6:] and loop[6]:
+            meta["loop_gap_causes_ms"] = json.dumps(loop[6])
     if data is not None:
         meta.update(window_ns=json.dumps(list(data.window_ns)),
                     tare_windows_ns=json.dumps([list(w) for w in data.tare_windows_ns]),

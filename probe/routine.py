@@ -51,7 +51,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from drivers.base import Arm, ForceModeType, ForceTorqueSensor
-from drivers.clock import Clock
+from drivers.clock import Clock, real_time_factor
 from drivers.errors import ConnectionLost, DriverError, ProtectiveStop, UnsupportedCommand
 from drivers.types import ArmState, GuardState, SafetyMode, WrenchSample, WrenchStatus
 from logs.messages import ProbeEvent, rotvec_to_quat
@@ -156,6 +156,9 @@ class LoopStats:
     p99_gap_ms: float = math.nan  #: 99th percentile (0.1 ms resolution)
     #: each thread's share of one core (%) over the probe (``probe.realtime.cpu_share``), largest first
     thread_cpu_pct: dict[str, float] = field(default_factory=dict)
+    #: where the gaps' time went, ms (``probe.realtime.GapCauses.summary_ms``; empty on a simulated
+    #: clock or where the OS has no per-thread scheduler accounting)
+    gap_causes_ms: dict[str, float] = field(default_factory=dict)
 
     def summary(self) -> str:
         return (f"{self.ticks} ticks, {self.late_ticks} late (> 2 periods), gap p50 {self.p50_gap_ms:.1f} ms, "
@@ -296,6 +299,9 @@ class _Runner:
         self.max_gap_ns = 0
         #: preallocated, so a tick allocates nothing that lives on
         self.gap_hist = [0] * _GAP_BINS
+        #: where the gaps' time went (real clocks on Linux only; see probe.realtime.GapCauses)
+        self.sched: realtime.ThreadSchedStat | None = None
+        self.causes: realtime.GapCauses | None = None
 
     # ------------------------------------------------------------------ logging
     def event(self, phase: str, event: str, detail: str = "", stamp_ns: int | None = None) -> int:
@@ -337,7 +343,12 @@ class _Runner:
 
     def tick(self) -> None:
         """Sleep one control period, take in every new sample, check every limit."""
+        causes = self.causes
+        if causes is not None:
+            causes.before_sleep(time.monotonic_ns(), self.sched.read())  # type: ignore[union-attr]
         self.clock.sleep(self.period)
+        if causes is not None:
+            causes.after_wake(time.monotonic_ns(), self.sched.read())  # type: ignore[union-attr]
         self.arm.heartbeat()  # a hung loop stops feeding the arm's watchdog (UR: the controller stops)
         woke = self.clock.monotonic_ns()
         gap = 0 if self.prev_tick_ns is None else woke - self.prev_tick_ns
@@ -758,6 +769,11 @@ def run_probe(arm: Arm, ft: ForceTorqueSensor, config: ProbeConfig, target: Targ
         _await_fresh_sample(ft, clk, config.safety.ft_stale_s)
         r.t_start = clk.monotonic_ns()
         cpu0, wall0 = realtime.thread_cpu_s(), time.monotonic()
+        factor = real_time_factor(clk)
+        if factor is not None:
+            r.sched = stack.enter_context(contextlib.closing(realtime.ThreadSchedStat()))
+            if r.sched.available:
+                r.causes = realtime.GapCauses(r.period / factor)
         r.deadline = r.t_start + int(config.safety.max_duration_s * 1e9)
         r.last_state = arm.state()
         try:
@@ -823,7 +839,8 @@ def run_probe(arm: Arm, ft: ForceTorqueSensor, config: ProbeConfig, target: Targ
                 friction = extract_friction(data, config, tgt, force=opts.force)
             loop = LoopStats(r.ticks, r.late_ticks, r.max_gap_ns * 1e-6, _gap_quantile(r.gap_hist, 0.5),
                              _gap_quantile(r.gap_hist, 0.99),
-                             realtime.cpu_share(cpu0, realtime.thread_cpu_s(), time.monotonic() - wall0))
+                             realtime.cpu_share(cpu0, realtime.thread_cpu_s(), time.monotonic() - wall0),
+                             {} if r.causes is None else r.causes.summary_ms())
             # a missed deadline now and then is normal on a desktop OS; many of them mean an overloaded host
             (_logger.warning if r.late_ticks > 0.01 * max(r.ticks, 1) else _logger.debug)(
                 "probe %d control loop: %s", probe_id, loop.summary())
@@ -960,7 +977,8 @@ def _await_fresh_sample(ft: ForceTorqueSensor, clk: Clock, stale_s: float) -> No
 def _log_result(slog: ProbeLog, res: ProbeResult, opts: RunOptions, now_ns: int) -> None:
     """The probe record (:mod:`probe.record`): metadata, the friction trace, the result message."""
     loop = None if res.loop is None else (res.loop.ticks, res.loop.late_ticks, res.loop.max_gap_ms,
-                                          res.loop.p50_gap_ms, res.loop.p99_gap_ms, res.loop.thread_cpu_pct)
+                                          res.loop.p50_gap_ms, res.loop.p99_gap_ms, res.loop.thread_cpu_pct,
+                                          res.loop.gap_causes_ms)
     aborted = "" if res.abort is None else f"{res.abort.kind}: {res.abort.detail}"
     slog.add_metadata(f"{METADATA_PREFIX}{res.probe_id}",
                       probe_metadata(res.probe_id, res.config, res.target, force=opts.force, aborted=aborted,

@@ -72,3 +72,63 @@ def test_rt_thread_sets_fifo_and_restores_the_policy():
     assert (os.sched_getscheduler(0), os.sched_getparam(0).sched_priority) == before
     with rt_thread(0) as ok:
         assert not ok and (os.sched_getscheduler(0), os.sched_getparam(0).sched_priority) == before
+
+
+def test_gap_causes_splits_a_gap_into_its_parts():
+    """Synthetic schedstat readings (ns): the parts are the differences worked out by hand."""
+    from probe.realtime import GapCauses
+
+    ms = 1_000_000
+    c = GapCauses(0.002)
+    c.after_wake(0, (0, 0))  # the first wake-up only sets the reference
+    c.before_sleep(3 * ms // 10, (2 * ms // 10, ms // 20))  # work 0.3 ms: 0.2 CPU, 0.05 OS, 0.05 blocked
+    c.after_wake(73 * ms // 10, (ms // 4, ms + ms // 20))  # slept 7 ms: 2 period, 0.05 CPU, 1 OS, 3.95 lock
+    s = c.summary_ms()
+    assert s["longest_gap"] == 7.3 and s["longest_gap_cpu"] == 0.25
+    assert s["longest_gap_os_wait"] == 1.05 and s["longest_gap_blocked"] == 0.05
+    assert s["longest_gap_lock_wait"] == 3.95 and s["max_lock_wait"] == 3.95
+    # a missing reading (no schedstat) skips that gap instead of attributing it wrongly
+    c.before_sleep(8 * ms, None)
+    c.after_wake(100 * ms, (ms, 2 * ms))
+    assert c.summary_ms()["longest_gap"] == 7.3
+
+
+def test_gap_causes_sees_another_thread_holding_the_interpreter_lock():
+    """A thread inside one long C call (``sum`` over a range never releases the lock) while a
+    2 ms loop sleeps: the loop's wake-up waits for the call to end, and that wait is counted as lock
+    wait, not OS wait, even on a loaded host (the waiter sleeps on the lock, it is not runnable). The
+    timer fires at most one period into the hold, so at least hold - 2 ms of it is seen; half the
+    hold is asserted to leave room for the loop being mid-tick when the hold starts."""
+    import threading
+    import time
+
+    import pytest
+
+    from probe.realtime import GapCauses, ThreadSchedStat
+
+    sched = ThreadSchedStat()
+    if not sched.available:
+        pytest.skip("no /proc/thread-self/schedstat on this OS")
+    hold = {}
+    go = threading.Event()
+
+    def holder():
+        go.wait(10)
+        t0 = time.perf_counter()
+        sum(range(4_000_000))
+        hold["s"] = time.perf_counter() - t0
+
+    t = threading.Thread(target=holder)
+    t.start()
+    c = GapCauses(0.002)
+    c.after_wake(time.monotonic_ns(), sched.read())
+    end = time.monotonic() + 10
+    go.set()
+    while "s" not in hold and time.monotonic() < end:
+        c.before_sleep(time.monotonic_ns(), sched.read())
+        time.sleep(0.002)
+        c.after_wake(time.monotonic_ns(), sched.read())
+    t.join()
+    sched.close()
+    assert hold["s"] > 0.02, "the call was too short to show anything"
+    assert c.max_lock_wait_ns >= 0.5 * hold["s"] * 1e9
