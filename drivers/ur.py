@@ -77,6 +77,9 @@ DASHBOARD_PORT = 29999
 #: ur_rtde's range checks (rtde_control_interface.h: UR_TOOL_VELOCITY_MAX, UR_TOOL_ACCELERATION_MAX)
 TOOL_SPEED_MAX_M_S = 3.0
 TOOL_ACCEL_MAX_M_S2 = 150.0
+#: how long :meth:`URArm.stop` waits for the controller to take one command (s): a controller that is
+#: there takes it within a few cycles (ms); one that is gone leaves ur_rtde reconnecting inside the call
+STOP_TIMEOUT_S = 1.0
 #: the receive interface keeps only its latest sample: after one arrives the poller sleeps
 #: _QUIET_FRACTION of the stream period, then polls every _POLL_S for the next one
 _POLL_S = 0.0002
@@ -321,6 +324,9 @@ class URArm(Arm):
         self._speed_gen = 0
         self._cmd_lock = threading.RLock()
         self._closed = False
+        #: why the control link is given up (a stop the controller did not take in time): every later
+        #: command fails at once and close() calls nothing more on it
+        self._link_dead: str | None = None
         self.polyscope_version: tuple[int, ...] = ()
         if watchdog_hz is not None and not (1.0 <= watchdog_hz <= 250.0):
             raise ValueError(f"watchdog_hz must be in [1, 250] Hz (or None), got {watchdog_hz}")
@@ -532,7 +538,11 @@ class URArm(Arm):
         self._stop_watchdog_kicks()  # never kick a script that is being stopped (a kick would wait on it)
         if self._c is not None:
             self.stop()
-            if self._poller is not None and self._poller.error is None:
+            if self._link_dead is not None:
+                # a helper thread may still be inside ur_rtde's control interface: call nothing more on
+                # it (the thread's own reference frees it when the call ends)
+                self._c = None
+            elif self._poller is not None and self._poller.error is None:
                 try:
                     self._c.stopScript()
                 except Exception:
@@ -641,6 +651,8 @@ class URArm(Arm):
 
     # ------------------------------------------------------------------ commands
     def _control(self) -> Any:
+        if self._link_dead is not None:
+            raise ConnectionLost(f"RTDE control link to {self.host} given up: {self._link_dead}")
         self._poll()
         c = self._c
         if c is None:
@@ -846,12 +858,18 @@ class URArm(Arm):
             time.sleep(poll_s)
 
     def stop(self) -> None:
-        """Leave force mode, then stop motion. Never raises (failures are logged)."""
+        """Leave force mode, then stop motion. Never raises (failures are logged) and never waits
+        longer than :data:`STOP_TIMEOUT_S` per command: when the controller went away in the last
+        moments (before the state stream's staleness limit could tell), ur_rtde retries its
+        connection inside the call for tens of seconds (measured: over 40 s against a killed mock
+        controller). Then the link is given up (every later command raises ConnectionLost) and the
+        arm is left to what stops it without the client: the RTDE watchdog and the controller's
+        own guard (the program halts), or the controller being gone."""
         self._speed_gen += 1
         speeding, self._speeding = self._speeding, False
         self._in_force = False
         c = self._c
-        if c is None:
+        if c is None or self._link_dead is not None:
             return
         try:
             alive = c.isConnected() and (self._poller is None or self._poller.error is None)
@@ -862,11 +880,39 @@ class URArm(Arm):
             return
         for what, args in (("forceModeStop", ()), ("speedStop" if speeding else "stopL",
                                                    (2.0,) if speeding else (2.0, False))):
+            if not self._bounded(c, what, args, STOP_TIMEOUT_S):
+                return
+
+    def _bounded(self, c: Any, what: str, args: tuple, timeout_s: float) -> bool:
+        """``c.what(*args)`` under the command lock on a helper thread, waited for at most
+        ``timeout_s``. False (the link given up, logged) when it raised a link error or did not return."""
+        result: list[BaseException | None] = []
+        done = threading.Event()
+
+        def call() -> None:
             try:
                 with self._cmd_lock:
                     getattr(c, what)(*args)
-            except Exception:
-                log.exception("UR stop: %s failed", what)
+                result.append(None)
+            except BaseException as e:  # noqa: BLE001 (reported on the caller's thread)
+                result.append(e)
+            finally:
+                done.set()
+
+        threading.Thread(target=call, name=f"ur-{what}-{self.host}", daemon=True).start()
+        if not done.wait(timeout_s):
+            self._link_dead = f"the controller did not take {what} within {timeout_s:g} s"
+            log.error("UR stop: %s; the link is given up (the RTDE watchdog and the controller's own limits stop "
+                      "the arm)", self._link_dead)
+            return False
+        err = result[0]
+        if isinstance(err, RuntimeError):  # ur_rtde's link errors ("Timeout connecting ...")
+            self._link_dead = f"{what} failed: {err}"
+            log.error("UR stop: %s; the link is given up", self._link_dead)
+            return False
+        if err is not None:
+            log.error("UR stop: %s failed: %s", what, err)
+        return True
 
     @property
     def in_force_mode(self) -> bool:

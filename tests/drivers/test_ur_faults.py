@@ -222,3 +222,40 @@ def test_broken_control_connection_fails_the_command_not_hangs():
     assert t_end < 5.0, out  # ~1 s observed; a hang would be the 15 s communicate() timeout
     if "raised " in out:
         assert float(out.split("closed in ")[1].split(" s")[0]) < 5.0, out
+
+
+def test_stop_after_the_controller_died_returns_in_bounded_time():
+    """The controller process is killed right after a speed command, before the state stream's
+    staleness limit can tell: ur_rtde then retries its connection inside forceModeStop for tens of
+    seconds (over 40 s measured). stop() gives the link up after STOP_TIMEOUT_S, close() returns,
+    and every later command is ConnectionLost at once. The bound allows 3 s for a loaded host."""
+    import os
+    import threading
+
+    from drivers.ur import STOP_TIMEOUT_S
+
+    h = host(63)
+    ctl = MockURController(h, world=KinematicWorld()).start()
+    arm = URArm(h, stale_after_s=5.0)  # the stream's own limit must not be what ends the stop
+    try:
+        arm.connect()
+        arm.speed_linear((0.0, 0.0, -0.005, 0.0, 0.0, 0.0), 0.2)
+        os.kill(ctl._child._proc.pid, signal.SIGKILL)
+        done = threading.Event()
+        took: list[float] = []
+
+        def stop_and_close():
+            t0 = time.monotonic()
+            arm.stop()
+            took.append(time.monotonic() - t0)
+            arm.close()
+            took.append(time.monotonic() - t0)
+            done.set()
+
+        threading.Thread(target=stop_and_close, daemon=True).start()
+        assert done.wait(STOP_TIMEOUT_S * 2 + 10), "stop/close hung on a dead controller"
+        assert took[0] < STOP_TIMEOUT_S + 3.0, took
+        with pytest.raises(ConnectionLost):
+            arm.speed_linear((0.0, 0.0, -0.005, 0.0, 0.0, 0.0), 0.2)
+    finally:
+        ctl.close()
