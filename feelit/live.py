@@ -13,8 +13,9 @@ What is sent at which rate (the log always keeps every sample):
 ==========================  =====================================================
 topics                      sent to viewers
 ==========================  =====================================================
-``/ft/*`` (1 kHz)           at most 100 Hz (every sample after 10 ms has passed)
-``/arm/*``, ``/tf`` (500 Hz) at most 50 Hz
+``/ft/*`` (1 kHz)           at most 50 Hz (every sample after 20 ms has passed)
+``/tf`` (50 Hz)             at most 30 Hz
+``/arm/*`` (500 Hz)         at most 20 Hz
 everything else             every message (events, results, beliefs, map clouds,
                             camera frames)
 ==========================  =====================================================
@@ -41,8 +42,11 @@ __all__ = ["LiveView", "LiveConfig", "parse_live_address", "THROTTLE_HZ", "SESSI
 
 log = logging.getLogger(__name__)
 
-#: topic prefix -> the most messages per second a viewer gets (first match wins)
-THROTTLE_HZ: tuple[tuple[str, float], ...] = (("/ft/", 100.0), ("/arm/", 50.0), ("/tf", 50.0))
+#: topic prefix -> the most messages per second a viewer gets (first match wins). The cost is per message
+#: sent (about 60 us of CPU each, half in the publishing call, half in the SDK's server thread; measured
+#: with bench/bench_live.py), so the rates are what a person watching needs: a force plot at 50 Hz is a
+#: smooth line, the 3D panel follows the arm at 30 Hz, the arm's other topics are read as numbers
+THROTTLE_HZ: tuple[tuple[str, float], ...] = (("/ft/", 50.0), ("/arm/", 20.0), ("/tf", 30.0))
 #: messages per client the server keeps before it drops the oldest (a slow or stuck viewer)
 BACKLOG = 1024
 #: how long :meth:`LiveView.close` waits for the server to stop (s): a client that reads takes its close

@@ -84,9 +84,12 @@ def test_live_session_sends_the_logs_own_bytes(tmp_path):
     assert p.returncode == 0, out[-2000:] + err[-3000:]
     for topic in WANT:
         assert got.get(topic), f"nothing received on {topic}: {sorted(got)}"
-    # the throttle: at most 100 Hz of the 1 kHz stream reaches a viewer (the log keeps all of it)
+    # the throttle: at most THROTTLE_HZ of the 1 kHz stream reaches a viewer (the log keeps all of it)
+    from feelit.live import THROTTLE_HZ
+
+    ft_hz = dict(THROTTLE_HZ)["/ft/"]
     times = [t for t, _ in got["/ft/wrench"]]
-    assert min(b - a for a, b in zip(times, times[1:])) >= 10_000_000 - 1
+    assert min(b - a for a, b in zip(times, times[1:])) >= int(1e9 / ft_hz) - 1
     factory = DecoderFactory()
     with open_log(log) as r:
         logged = {topic: {(m.log_time_ns, m.msg) for m in r.messages(topic, raw=True)} for topic in WANT}
