@@ -38,6 +38,7 @@ the log reproduces the result bit for bit.
 """
 from __future__ import annotations
 
+import bisect
 import contextlib
 import dataclasses
 import logging
@@ -341,12 +342,18 @@ class _Runner:
             self.last_state = states[-1]
         return ws, states
 
-    def tick(self) -> None:
-        """Sleep one control period, take in every new sample, check every limit."""
+    def tick(self, sleep: bool = True) -> None:
+        """Sleep one control period, take in every new sample, check every limit.
+
+        ``sleep=False``: the same round of checks at once, between two commands that each wait for
+        the controller (ur_rtde waits for the control script to take a command: 1-7 ms each on the
+        mock, measured), so that a phase change never leaves the limits unchecked for the sum of
+        its commands."""
         causes = self.causes
-        if causes is not None:
-            causes.before_sleep(time.monotonic_ns(), self.sched.read())  # type: ignore[union-attr]
-        self.clock.sleep(self.period)
+        if sleep:
+            if causes is not None:
+                causes.before_sleep(time.monotonic_ns(), self.sched.read())  # type: ignore[union-attr]
+            self.clock.sleep(self.period)
         if causes is not None:
             causes.after_wake(time.monotonic_ns(), self.sched.read())  # type: ignore[union-attr]
         self.arm.heartbeat()  # a hung loop stops feeding the arm's watchdog (UR: the controller stops)
@@ -491,6 +498,7 @@ class _Runner:
         """Asynchronous moveL, monitored every period, until at the pose and steady."""
         target = np.array(pose[:3])
         dist = float(np.linalg.norm(target - np.array(self.arm.state().tcp_pose[:3])))
+        self.tick(sleep=False)  # whatever command or work came before, the limits are checked before this one
         self.arm.move_linear(tuple(pose), speed_mm_s * _MM, accel_mm_s2 * _MM, asynchronous=True)  # type: ignore[arg-type]
         limit = self.clock.monotonic_ns() + int((2.0 * dist / (speed_mm_s * _MM) + 2 * speed_mm_s / accel_mm_s2 + 2.0) * 1e9)
         while True:
@@ -525,11 +533,12 @@ class _Runner:
         return a, b
 
     def bias_from(self, win: tuple[int, int]) -> np.ndarray:
-        t = np.array(self.w_ns, np.int64)
-        m = (t >= win[0]) & (t <= win[1])
-        if not m.any():
+        # host stamps increase strictly (drivers.base): the window's samples by bisection, so that only
+        # they are converted (the whole probe's list took ~8 ms at a phase change, unchecked)
+        i, j = bisect.bisect_left(self.w_ns, win[0]), bisect.bisect_right(self.w_ns, win[1])
+        if j <= i:
             raise _Abort("stale_ft", "no force-torque samples during the tare")
-        return np.array(self.w_val)[m].mean(axis=0)
+        return np.array(self.w_val[i:j]).mean(axis=0)
 
     def pose(self, p: np.ndarray) -> tuple[float, ...]:
         return (*map(float, p), *self.rot)
@@ -595,6 +604,7 @@ class _Runner:
                 raise _Abort("no_contact", f"no contact within {cfg.safety.max_travel_mm:g} mm beyond the expected surface")
         self.arm.stop_linear(cfg.safety.stop_decel_mm_s2 * _MM)
         self.event("contact", "exit", f"contact at {self.fn:.2f} N")
+        self.tick(sleep=False)
 
         F = cfg.load.target_force_n
         frame = _task_frame(self.p_target, n, t1, self.t2)
@@ -647,6 +657,7 @@ class _Runner:
             if frac >= 1.0:
                 break
             self.tick()
+        self.tick(sleep=False)
         self.arm.force_mode_stop()
         self.guard_depth = False
         self.event("unload", "exit")
