@@ -124,7 +124,9 @@ def main() -> int:
                 print(f"gc paused during probes: {'yes' if pause else 'no '}; {'one core busy' if busy else 'no load'}: "
                       f"{ok} of {n} sessions completed in {time.monotonic() - t0:.0f} s; tick gap p50 "
                       f"{statistics.median(p50) if p50 else float('nan'):.1f} ms, worst p99 "
-                      f"{max(p99) if p99 else float('nan'):.1f} ms, worst max {max(gmax) if gmax else float('nan'):.1f} ms"
+                      f"{max(p99) if p99 else float('nan'):.1f} ms, worst max {max(gmax) if gmax else float('nan'):.1f} ms, "
+                      f"median max {statistics.median(gmax) if gmax else float('nan'):.1f} ms; "
+                      f"{sum(g < 10.0 for g in gmax)} of {len(gmax)} with every gap under 10 ms"
                       + (f"; aborts: {', '.join(sorted(set(aborts)))}" if aborts else ""))
                 if threads:
                     top = sorted(((statistics.median(v), k) for k, v in threads.items()), reverse=True)[:8]
