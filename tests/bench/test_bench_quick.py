@@ -31,7 +31,7 @@ FIGURES = {
                       r"2\. latency tap -> client socket .*p50 [\d.]+ ms, p99 [\d.]+ ms",
                       r"3\. publishing [\d,]+ messages .* max [\d.]+ ms; [\d,]+ of [\d,]+ reached it",
                       r"4\. monitor loop, .*a stuck client: \d of 1 sessions completed; tick gap p50 (nan|[\d.]+) ms"],
-    "bench_logs.py": [r"1\. SessionLog WrenchStamped writes/s .*: [\d,]+/s", r"3\. live session .*logging CPU [\d.]+%",
+    "bench_logs.py": [r"1\. SessionLog WrenchStamped writes/s .*: [\d,]+/s", r"3\. live session .*logging CPU in the client [\d.]+%",
                       r"4\. replay of a .*= [\d,]+x real time"],
     "bench_friction.py": [r"overall coverage: static [\d.]+ / [\d.]+, kinetic [\d.]+ / [\d.]+",
                           r"worst over +(ft|ur) [\d.]+ N: static [\d.]+, kinetic [\d.]+"],
