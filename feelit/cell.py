@@ -41,9 +41,12 @@ def hardware(*, mock: bool, robot: str | None, ft_spec: str | None, mock_speed: 
     ``rt_priority``: SCHED_FIFO priority of the arm's state poller and the F/T reader (0: normal)."""
     from drivers import open_ft
     from drivers.ur import URArm
+    from probe.realtime import session_gc
 
     rig = None
     with contextlib.ExitStack() as stack:
+        # what each probe freezes stays frozen until the cell is closed: no full collection between probes
+        stack.enter_context(session_gc())
         if mock:
             from mock_hw.rig import MockRig, RigConfig
 

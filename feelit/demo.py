@@ -246,7 +246,9 @@ def run_demo(opts: DemoOptions, out: TextIO | None = None) -> dict[str, Any]:
               + ", ".join(f"{k} = {v * 1e3:g} ms" for k, v in relaxed.items() if k != "safety.mock_cell")
               + " (simulated time; a real arm keeps 20 / 100 / 100 ms)", file=out)
 
-    with contextlib.ExitStack() as live_stack, MockRig(rig_cfg) as rig, \
+    from probe.realtime import session_gc
+
+    with contextlib.ExitStack() as live_stack, session_gc(), MockRig(rig_cfg) as rig, \
             SessionLog(log_path, overwrite=opts.overwrite, metadata=meta) as slog:
         if opts.live is not None:
             from .live import SESSION_TOPICS, LiveConfig, LiveView

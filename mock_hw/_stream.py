@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import threading
 import time
-from typing import Callable, Sequence, TypeVar
+from typing import Any, Callable, Sequence, TypeVar
 
 _S = TypeVar("_S", bound="StreamingSensorMock")
 
@@ -29,6 +29,20 @@ _POLL_S = 0.05
 #: the mock's clock); further behind, it skips ahead. A late sample carries the world's value at the
 #: time it is sent (a hold over the stall): the count and the rate stay the device's
 _MAX_LAG_S = 1.0
+
+
+
+def _clock_and_wall(clock: Any) -> tuple[int, float]:
+    """``clock.monotonic_ns()`` and ``time.time()`` at one instant (two clock reads at most 50 us apart
+    around the wall read; a thread preempted between them retries)."""
+    a = clock.monotonic_ns()
+    for _ in range(4):
+        w = time.time()
+        b = clock.monotonic_ns()
+        if b - a < 50_000:
+            return (a + b) // 2, w
+        a = b
+    return b, w
 
 
 class StreamingSensorMock:
@@ -147,7 +161,11 @@ class StreamingSensorMock:
                 # the device's own timeline: this sample is due at next_ns - period (mock clock); when
                 # this thread runs late, the sample leaves now but carries the time it was due (what a
                 # timestamping interface would record for a device that keeps its rate)
-                self.sample_due_wall_s = time.time() - (now - (next_ns - period_ns)) * real_s_per_ns
+                # (the clock and the wall clock read together here, not `now` from the loop's top: a thread
+                # preempted in between stamped one sample late by the preemption, and the samples after it,
+                # correctly stamped, then fell before it: a false gap in the driver's stamps)
+                t_clk, wall = _clock_and_wall(clock)
+                self.sample_due_wall_s = wall - (t_clk - (next_ns - period_ns)) * real_s_per_ns
                 w = self._send_sample()
                 if w is None:
                     continue

@@ -9,7 +9,7 @@ for the few tens of seconds of a probe costs a little memory and nothing else.
 
 :func:`quiet_gc`: collect the young generations once (before anything moves; a few ms), freeze
 what survived (start-up objects, a loaded map: never scanned again), and disable the automatic
-collector for the block; at the end re-enable it and unfreeze. The interpreter's thread switch interval is also lowered to
+collector for the block; at the end re-enable it and unfreeze (inside :func:`session_gc`, only when the session ends). The interpreter's thread switch interval is also lowered to
 0.5 ms for the block (the default 5 ms lets a busy driver or logger thread keep the interpreter
 lock for 5 ms after the monitor's sleep ended). ``bench/bench_monitor.py`` measures the tick gaps
 with and without it.
@@ -26,7 +26,7 @@ import time
 from typing import Iterator
 
 __all__ = ["quiet_gc", "SWITCH_INTERVAL_S", "thread_cpu_s", "cpu_share", "rt_thread", "set_rt_priority",
-           "ThreadSchedStat", "GapCauses"]
+           "ThreadSchedStat", "GapCauses", "session_gc"]
 
 #: the interpreter's thread switch interval during a probe (CPython's default is 5 ms)
 SWITCH_INTERVAL_S = 0.0005
@@ -57,9 +57,36 @@ def quiet_gc(enabled: bool = True) -> Iterator[None]:
         yield
     finally:
         sys.setswitchinterval(interval)
-        gc.unfreeze()
+        if _session_depth == 0:
+            gc.unfreeze()
         if was_enabled:
             gc.enable()
+
+
+_session_depth = 0
+
+
+@contextlib.contextmanager
+def session_gc() -> Iterator[None]:
+    """Inside the block (a session of probes), what each probe's :func:`quiet_gc` froze stays frozen
+    after the probe; at the end of the block it is unfrozen.
+
+    Why: unfrozen at the end of each probe, the whole heap is old again and the collector soon runs
+    a full collection of it, at a moment of its choosing between two probes. That holds every
+    thread of the client (measured: 13-30 ms after a plain mock probe, 50-100 ms in the demo with its
+    map and open3d loaded), and with them the arm's state poller (ur_rtde keeps only the latest
+    controller sample: every one in that time is lost; the demo's logs showed 70-120 such arm
+    gaps after the probes) and the RTDE watchdog's kicker (10 Hz on a real arm: a 100 ms pause and
+    the controller stops the program under the resting arm). Frozen objects are never scanned;
+    what becomes cyclic garbage among them waits until the session ends."""
+    global _session_depth
+    _session_depth += 1
+    try:
+        yield
+    finally:
+        _session_depth -= 1
+        if _session_depth == 0:
+            gc.unfreeze()
 
 
 _TICK_S = 1.0 / os.sysconf("SC_CLK_TCK") if hasattr(os, "sysconf") else 0.01

@@ -132,3 +132,22 @@ def test_gap_causes_sees_another_thread_holding_the_interpreter_lock():
     sched.close()
     assert hold["s"] > 0.02, "the call was too short to show anything"
     assert c.max_lock_wait_ns >= 0.5 * hold["s"] * 1e9
+
+
+def test_session_gc_keeps_the_probes_frozen_objects_frozen_until_it_ends():
+    """Inside session_gc, a probe's quiet_gc leaves what it froze frozen (no full collection of the
+    whole heap between two probes); the session's end unfreezes it all."""
+    import gc
+
+    from probe.realtime import session_gc
+
+    gc.unfreeze()
+    with session_gc():
+        with quiet_gc():
+            n = gc.get_freeze_count()
+        # (a few frozen objects are freed by reference counting meanwhile: the context managers' frames)
+        assert gc.isenabled() and n > 1000 and gc.get_freeze_count() > n - 100
+        with quiet_gc():
+            pass
+        assert gc.get_freeze_count() > n - 100
+    assert gc.get_freeze_count() == 0
