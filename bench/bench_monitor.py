@@ -10,6 +10,7 @@ own tick-gap histogram). Also the cost of one full collection in a client proces
 
     python bench/bench_monitor.py            # 20 sessions per setting (about 15 min)
     python bench/bench_monitor.py --quick    # 1 session, collector paused (the suite runs this)
+    python bench/bench_monitor.py --gc paused --rt   # the cell and the client's real-time threads under SCHED_FIFO
 """
 from __future__ import annotations
 
@@ -35,13 +36,21 @@ def _busy(stop: "mp.synchronize.Event") -> None:
             x += 1
 
 
-def _session(log: Path, pause_gc: bool, host: str) -> tuple[int, dict[str, str] | None, str]:
+#: ``--rt``: the whole mock cell (controller, sensor, client) under SCHED_FIFO at this priority, as real
+#: devices are not on the host's scheduler at all, and the client's monitor, F/T reader and arm poller at
+#: ``safety.rt_priority`` = RT_CLIENT above it
+RT_CELL, RT_CLIENT = 10, 20
+
+
+def _session(log: Path, pause_gc: bool, host: str, rt: bool = False) -> tuple[int, dict[str, str] | None, str]:
     from logs import open_log
 
     cmd = [sys.executable, "-m", "feelit", "probe", "--mock", "--robot", host, "--at", "0.42,0,0", "--yes",
            "--log", str(log), "--overwrite"]
     if not pause_gc:
         cmd += ["--set", "safety.pause_gc=false"]
+    if rt:
+        cmd = ["chrt", "-f", str(RT_CELL), *cmd, "--set", f"safety.rt_priority={RT_CLIENT}"]
     r = subprocess.run(cmd, capture_output=True, text=True, timeout=300, cwd=ROOT)
     meta = None
     if log.exists():
@@ -88,7 +97,15 @@ def main() -> int:
     ap.add_argument("--host", help="loopback address for the mock UR controller [a free one]")
     ap.add_argument("--gc", choices=["both", "paused", "running"], default="both",
                     help="which collector setting(s) to run [both]")
+    ap.add_argument("--rt", action="store_true",
+                    help=f"run the mock cell under SCHED_FIFO {RT_CELL} (chrt; needs CAP_SYS_NICE) and the client's "
+                         f"real-time threads at safety.rt_priority = {RT_CLIENT}")
     args = ap.parse_args()
+    if args.rt:
+        probe = subprocess.run(["chrt", "-f", str(RT_CELL), "true"], capture_output=True, text=True)
+        if probe.returncode != 0:
+            print(f"--rt: chrt -f {RT_CELL} is not allowed here ({probe.stderr.strip()[:120]}); nothing run")
+            return 2
     n = 1 if args.quick else args.sessions
     print(f"one full gc.collect() in a probe client after start-up: {_gc_cost_ms():.1f} ms")
     stop = mp.Event()
@@ -105,7 +122,7 @@ def main() -> int:
                 causes: list[dict[str, float]] = []
                 t0 = time.monotonic()
                 for i in range(n):
-                    rc, meta, last = _session(Path(tmp) / f"s{i}.mcap", pause, host)
+                    rc, meta, last = _session(Path(tmp) / f"s{i}.mcap", pause, host, args.rt)
                     codes.append(rc)
                     if meta is not None:
                         if meta.get("aborted"):
@@ -121,7 +138,8 @@ def main() -> int:
                     elif rc != 0:
                         aborts.append(f"exit {rc}: {last[:80]}")
                 ok = sum(c == 0 for c in codes)
-                print(f"gc paused during probes: {'yes' if pause else 'no '}; {'one core busy' if busy else 'no load'}: "
+                print(f"gc paused during probes: {'yes' if pause else 'no '}; {'one core busy' if busy else 'no load'}"
+                      f"{f'; SCHED_FIFO cell {RT_CELL} / client {RT_CLIENT}' if args.rt else ''}: "
                       f"{ok} of {n} sessions completed in {time.monotonic() - t0:.0f} s; tick gap p50 "
                       f"{statistics.median(p50) if p50 else float('nan'):.1f} ms, worst p99 "
                       f"{max(p99) if p99 else float('nan'):.1f} ms, worst max {max(gmax) if gmax else float('nan'):.1f} ms, "
