@@ -192,7 +192,7 @@ def run_demo(opts: DemoOptions, out: TextIO | None = None) -> dict[str, Any]:
     from drivers import open_ft
     from drivers.ur import URArm
     from estimator import MaterialTable
-    from estimator.map import Frame, MapConfig, SemanticMap
+    from estimator.map import MapConfig, SemanticMap
     from estimator.map.export import export_ply, export_topdown
     from logs import SessionLog
     from probe.answer import table_metadata, vision_metadata
@@ -202,7 +202,7 @@ def run_demo(opts: DemoOptions, out: TextIO | None = None) -> dict[str, Any]:
     from probe.session import RegionTracker, SessionOutcome, StatusPrinter, run_session
 
     from mock_hw.rig import MockRig, RigConfig
-    from mock_hw.scene import Camera, TableScene, evaluate_map, scene_record, write_scene_record
+    from mock_hw.scene import TableScene, evaluate_map, scene_record, write_scene_record
     from mock_hw.segnet import SegNet, SegNetConfig
 
     from .session_log import StreamRecorder, routine_log, static_transforms
@@ -216,7 +216,6 @@ def run_demo(opts: DemoOptions, out: TextIO | None = None) -> dict[str, Any]:
     net = SegNet(scene, seg_cfg)
     vision = _fit_vision_model(table, TableScene, SegNet, seg_cfg, opts) if opts.vision == "calibrated" else None
     smap = SemanticMap(table, MapConfig(), vision=vision)
-    cam = Camera.default(opts.width, opts.height)
     mislabeled = [p.name for i, p in enumerate(scene.patches) if net.seen_as_name(i) != p.class_name]
 
     log_path = opts.out_dir / "session.mcap"
@@ -259,25 +258,12 @@ def run_demo(opts: DemoOptions, out: TextIO | None = None) -> dict[str, Any]:
             print(f"live view: {view.url} (Foxglove: open connection, Foxglove WebSocket; layout "
                   f"docs/foxglove/feelit.json)", file=out, flush=True)
         clock = rig.clock
-        # ---------------------------------------------------------------- look
-        from .look import camera_messages
-
-        t0 = time.monotonic()
-        for i, pose in enumerate(scene.views(opts.views)):
-            r = scene.render(pose, cam, view_index=i)
-            labels = net.predict(r)
-            frame = Frame(r.color, r.depth, r.intrinsics, r.pose, labels, name=f"view{i}")
-            smap.integrate(frame)
-            now = clock.monotonic_ns()
-            for topic, msg in camera_messages(now, r.color, r.depth, r.intrinsics, r.pose, labels,
-                                              table.names, parent_frame="map"):
-                slog.write(topic, msg, now)
-        t_map = time.monotonic() - t0
-        before = evaluate_map(scene, smap, opts.threshold)
-        print(f"mapped {opts.views} views in {t_map:.1f} s: {before.n_voxels} surface voxels, vision-only "
-              f"accuracy {before.vision_accuracy:.3f}", file=out)
-        # ---------------------------------------------------------------- plan, touch, re-plan
         from estimator.map.select import RegionConfig, describe_region
+
+        from .calibrate_cmd import MOCK_T_TOOL_CAMERA
+        from .guard import controller_ceiling
+        from .look import SegNetSegmenter
+        from .look_session import LabelsOnly, check_views, generate_views, mock_camera_on, pose_matrix, run_look
 
         region_cfg = RegionConfig()
         tracker = RegionTracker(table, threshold=opts.threshold, smap=smap, region=region_cfg)
@@ -286,7 +272,12 @@ def run_demo(opts: DemoOptions, out: TextIO | None = None) -> dict[str, Any]:
             cfg.validate(t)
         targets: list[Any] = []
         truth_of: dict[str, str] = {}  # region id -> the patch under it (ground truth: scoring only)
-        from .guard import controller_ceiling
+        # the camera rides the tool at the mock's mounting (what a hand-eye calibration gives a real cell); the
+        # views are generated over the scene's table and checked against the workspace box, as `feelit look`'s
+        T_tc = pose_matrix(MOCK_T_TOOL_CAMERA)
+        x0, x1, y0, y1 = scene.extent_m
+        views = generate_views((x0, y0, x1, y1), scene.table_z_m, T_tc, opts.views, distance_m=0.75, tilt_deg=35.0)
+        check_views(views, cfg, scene.table_z_m)
 
         with URArm(rig.robot_host, clock=clock, watchdog_hz=rig.watchdog_hz,
                    controller_force_ceiling_n=controller_ceiling(cfg)) as arm, \
@@ -297,16 +288,31 @@ def run_demo(opts: DemoOptions, out: TextIO | None = None) -> dict[str, Any]:
             slog.add_attachment("material_table.toml", MaterialTable.builtin_text("friction").encode(),
                                 "application/toml")
             live = FilteredWrenchLog.for_sensor(slog, ft.nominal_rate_hz)  # /ft/wrench_filtered, for live plots
-            print(f"probing up to {opts.targets} planned targets (re-planned after each touch) and {len(at_targets)} "
-                  f"--at points with the mock UR ({rig.robot_host}, via ur_rtde) and the mock RFT ({rig.ft_spec}), "
-                  f"{opts.speed:g}x real time", file=out)
-            # the arm and F/T streams for the whole session, from here to the end; the transform tree: the
-            # scene's map frame is the arm's base frame (the mock cell's patches are placed in base
-            # coordinates); the camera is not on the tool (one free pose per view, logged map -> camera
-            # on /tf with each view), so there is no tool0 -> camera
+            # the arm and F/T streams for the whole session, the look too; the transform tree: the scene's map
+            # frame is the arm's base frame (the mock cell's patches are placed in base coordinates), the
+            # camera is on the tool (tool0 -> camera)
             static = static_transforms(clock.monotonic_ns(), sensor_rotvec_rad=cfg.tool.sensor_rotvec_rad,
-                                       sensor_frame=cfg.tool.sensor_frame)
+                                       sensor_frame=cfg.tool.sensor_frame, camera_in_tool=MOCK_T_TOOL_CAMERA)
             with StreamRecorder(live, arm, ft, static=static):
+                # ---------------------------------------------------------------- look: the arm moves the
+                # mock camera through the views (ur_rtde, the safety monitor guarding every move); the
+                # stand-in network labels each frame from the camera's own render; each frame is integrated
+                # at T_base_tool(t_frame) x T_tool_camera
+                t0 = time.monotonic()
+                cam = mock_camera_on(arm, scene, (opts.width, opts.height), keep=opts.views + 8)
+                with cam:
+                    slog.add_device_info(cam.info.device, "camera")
+                    look = run_look(arm, ft, cam, cfg, views, T_tc, LabelsOnly(SegNetSegmenter(cam, seg_cfg)), smap,
+                                    slog=routine_log(live), class_names=table.names, clock=clock)
+                if look.abort is not None:
+                    raise RuntimeError(f"demo: the look stopped: {look.abort.kind}: {look.abort.detail}")
+                t_map = time.monotonic() - t0
+                before = evaluate_map(scene, smap, opts.threshold)
+                print(f"mapped {len(look.map_frames)} views (the arm moving the camera) in {t_map:.1f} s: "
+                      f"{before.n_voxels} surface voxels, vision-only accuracy {before.vision_accuracy:.3f}", file=out)
+                print(f"probing up to {opts.targets} planned targets (re-planned after each touch) and "
+                      f"{len(at_targets)} --at points with the mock UR ({rig.robot_host}, via ur_rtde) and the "
+                      f"mock RFT ({rig.ft_spec}), {opts.speed:g}x real time", file=out)
                 outcome = SessionOutcome()
                 status = StatusPrinter(out, tty=False, interval_s=5.0)
                 n_planned = 0

@@ -916,8 +916,14 @@ def run_moves(arm: Arm, ft: ForceTorqueSensor, config: ProbeConfig, poses: Seque
     signum: int | None = None
     with contextlib.ExitStack() as stack:
         stack.enter_context(signals.stop_signals())
+        # the same real-time hygiene as a probe: a collection of a client's heap (open3d, a map) mid-move
+        # held the F/T reader past the staleness limit (a demo's look stopped: "no force-torque sample
+        # for 203 ms")
+        stack.enter_context(realtime.quiet_gc(config.safety.pause_gc))
+        stack.enter_context(realtime.rt_thread(config.safety.rt_priority))
         r.ft_sub = stack.enter_context(ft.subscribe(maxsize=1_000_000))  # type: ignore[attr-defined]
         r.arm_sub = stack.enter_context(arm.subscribe(maxsize=1_000_000))  # type: ignore[attr-defined]
+        _await_fresh_sample(ft, clk, config.safety.ft_stale_s)
         r.t_start = clk.monotonic_ns()
         r.last_state = arm.state()
         try:
