@@ -10,7 +10,7 @@ from __future__ import annotations
 import time
 from typing import Protocol, runtime_checkable
 
-__all__ = ["Clock", "MonotonicClock", "wall_offset_ns", "real_time_factor"]
+__all__ = ["Clock", "MonotonicClock", "wall_offset_ns", "real_time_factor", "clock_and_wall"]
 
 
 @runtime_checkable
@@ -55,3 +55,18 @@ def wall_offset_ns() -> int:
     w = time.time_ns()
     m1 = time.monotonic_ns()
     return w - (m0 + m1) // 2
+
+
+def clock_and_wall(clock: Clock) -> tuple[int, float]:
+    """``clock.monotonic_ns()`` and the wall clock's ``time.time()`` (s) at one instant: the wall
+    read between two clock reads no more than 50 us apart, retried up to 4 times (a thread preempted
+    between two reads would shift every time placed with the pair). For moving a wall-clock stamp
+    (an interface's receive time, a mock's due time) onto ``clock``."""
+    a = clock.monotonic_ns()
+    for _ in range(4):
+        w = time.time()
+        b = clock.monotonic_ns()
+        if b - a < 50_000:
+            return (a + b) // 2, w
+        a = b
+    return b, w

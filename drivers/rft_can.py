@@ -39,14 +39,13 @@ from __future__ import annotations
 
 import logging
 import struct
-import time
 from dataclasses import dataclass
 from typing import Any, Sequence
 
 import can
 
 from .base import ForceTorqueSensor, RawWrench
-from .clock import Clock, real_time_factor
+from .clock import Clock, clock_and_wall, real_time_factor
 from .errors import ConnectionLost, DeviceNotFound, DeviceTimeout, ProtocolError, SpecError, WrongDevice
 from .types import DeviceInfo, WrenchStatus
 
@@ -59,19 +58,6 @@ __all__ = [
 ]
 
 log = logging.getLogger(__name__)
-
-def _now_pair(clock: Clock) -> tuple[int, float]:
-    """The driver clock's ns and the wall clock's s at one instant: read between two clock reads no
-    more than 50 us apart (a thread preempted between the two reads would shift every stamp)."""
-    a = clock.monotonic_ns()
-    for _ in range(4):
-        w = time.time()
-        b = clock.monotonic_ns()
-        if b - a < 50_000:
-            return (a + b) // 2, w
-        a = b
-    return b, w
-
 
 #: an interface receive stamp older than this (s) is not trusted (a stale or unsynchronised clock):
 #: the sample is then stamped on arrival
@@ -385,7 +371,7 @@ class RFTSensor(ForceTorqueSensor):
             return out
         feed = self._dec.feed
         factor = real_time_factor(self.clock)
-        now_ns, now_wall = _now_pair(self.clock)
+        now_ns, now_wall = clock_and_wall(self.clock)
         while msg is not None:
             if not (msg.is_error_frame or msg.is_remote_frame):
                 r = feed(msg.arbitration_id, msg.data)
@@ -394,7 +380,7 @@ class RFTSensor(ForceTorqueSensor):
                     stamp = None
                     age_s = now_wall - msg.timestamp
                     if age_s < 0.0:  # received while this read drained the bus: take "now" again
-                        now_ns, now_wall = _now_pair(self.clock)
+                        now_ns, now_wall = clock_and_wall(self.clock)
                         age_s = now_wall - msg.timestamp
                     if factor is not None and 0.0 <= age_s < _MAX_STAMP_AGE_S:
                         stamp = now_ns - int(age_s * 1e9 * factor)

@@ -11,12 +11,11 @@ the subclasses.
 from __future__ import annotations
 
 import threading
-import time
-from typing import Any, Callable, Sequence, TypeVar
+from typing import Callable, Sequence, TypeVar
 
 _S = TypeVar("_S", bound="StreamingSensorMock")
 
-from drivers.clock import Clock, MonotonicClock, real_time_factor
+from drivers.clock import Clock, MonotonicClock, clock_and_wall, real_time_factor
 
 from .faults import Faults
 
@@ -31,18 +30,6 @@ _POLL_S = 0.05
 _MAX_LAG_S = 1.0
 
 
-
-def _clock_and_wall(clock: Any) -> tuple[int, float]:
-    """``clock.monotonic_ns()`` and ``time.time()`` at one instant (two clock reads at most 50 us apart
-    around the wall read; a thread preempted between them retries)."""
-    a = clock.monotonic_ns()
-    for _ in range(4):
-        w = time.time()
-        b = clock.monotonic_ns()
-        if b - a < 50_000:
-            return (a + b) // 2, w
-        a = b
-    return b, w
 
 
 class StreamingSensorMock:
@@ -164,7 +151,7 @@ class StreamingSensorMock:
                 # (the clock and the wall clock read together here, not `now` from the loop's top: a thread
                 # preempted in between stamped one sample late by the preemption, and the samples after it,
                 # correctly stamped, then fell before it: a false gap in the driver's stamps)
-                t_clk, wall = _clock_and_wall(clock)
+                t_clk, wall = clock_and_wall(clock)
                 self.sample_due_wall_s = wall - (t_clk - (next_ns - period_ns)) * real_s_per_ns
                 w = self._send_sample()
                 if w is None:

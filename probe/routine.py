@@ -772,13 +772,7 @@ def run_probe(arm: Arm, ft: ForceTorqueSensor, config: ProbeConfig, target: Targ
     windows: tuple[tuple[tuple[int, int], ...], tuple[int, int]] | None = None
     stop: signals.StopSignal | None = None
     with contextlib.ExitStack() as stack:
-        stack.enter_context(signals.stop_signals())  # SIGINT, SIGTERM, SIGHUP: one recorded way to end
-        stack.enter_context(realtime.quiet_gc(config.safety.pause_gc))
-        stack.enter_context(realtime.rt_thread(config.safety.rt_priority))
-        r.ft_sub = stack.enter_context(ft.subscribe(maxsize=1_000_000))  # type: ignore[attr-defined]
-        r.arm_sub = stack.enter_context(arm.subscribe(maxsize=1_000_000))  # type: ignore[attr-defined]
-        _await_fresh_sample(ft, clk, config.safety.ft_stale_s)
-        r.t_start = clk.monotonic_ns()
+        _enter_monitor(stack, r)
         cpu0, wall0 = realtime.thread_cpu_s(), time.monotonic()
         factor = real_time_factor(clk)
         if factor is not None:
@@ -915,16 +909,10 @@ def run_moves(arm: Arm, ft: ForceTorqueSensor, config: ProbeConfig, poses: Seque
     abort: AbortReason | None = None
     signum: int | None = None
     with contextlib.ExitStack() as stack:
-        stack.enter_context(signals.stop_signals())
         # the same real-time hygiene as a probe: a collection of a client's heap (open3d, a map) mid-move
         # held the F/T reader past the staleness limit (a demo's look stopped: "no force-torque sample
         # for 203 ms")
-        stack.enter_context(realtime.quiet_gc(config.safety.pause_gc))
-        stack.enter_context(realtime.rt_thread(config.safety.rt_priority))
-        r.ft_sub = stack.enter_context(ft.subscribe(maxsize=1_000_000))  # type: ignore[attr-defined]
-        r.arm_sub = stack.enter_context(arm.subscribe(maxsize=1_000_000))  # type: ignore[attr-defined]
-        _await_fresh_sample(ft, clk, config.safety.ft_stale_s)
-        r.t_start = clk.monotonic_ns()
+        _enter_monitor(stack, r)
         r.last_state = arm.state()
         try:
             for k, pose in enumerate(poses):
@@ -974,6 +962,21 @@ def _arrays(r: _Runner, window: tuple[int, int], tares: tuple[tuple[int, int], .
         tare_windows_ns=tares, drag_window_ns=drag, window_ns=window,
         wrench_seq=(int(wseq[0]), int(wseq[-1])) if len(wseq) else None,
         arm_seq=(int(aseq[0]), int(aseq[-1])) if len(aseq) else None)
+
+
+def _enter_monitor(stack: contextlib.ExitStack, r: "_Runner") -> None:
+    """What a monitored run holds while it runs (a probe, a series of moves): SIGINT, SIGTERM and
+    SIGHUP as one recorded way to end, the collector paused and the real-time priority
+    (:mod:`probe.realtime`), both stream subscriptions, and a fresh F/T sample to start from;
+    then ``r.t_start``."""
+    s = r.cfg.safety
+    stack.enter_context(signals.stop_signals())
+    stack.enter_context(realtime.quiet_gc(s.pause_gc))
+    stack.enter_context(realtime.rt_thread(s.rt_priority))
+    r.ft_sub = stack.enter_context(r.ft.subscribe(maxsize=1_000_000))  # type: ignore[attr-defined]
+    r.arm_sub = stack.enter_context(r.arm.subscribe(maxsize=1_000_000))  # type: ignore[attr-defined]
+    _await_fresh_sample(r.ft, r.clock, s.ft_stale_s)
+    r.t_start = r.clock.monotonic_ns()
 
 
 def _await_fresh_sample(ft: ForceTorqueSensor, clk: Clock, stale_s: float) -> None:
