@@ -39,7 +39,7 @@ def run(n_views: int, size: tuple[int, int], speed: float, host: str) -> dict[st
     from estimator import MaterialTable
     from estimator.map import SemanticMap
     from feelit.calibrate_cmd import MOCK_T_TOOL_CAMERA
-    from feelit.demo import mock_relaxation
+    from feelit.cell import mock_relaxation
     from feelit.look import SegNetSegmenter
     from feelit.look_session import LabelsOnly, demo_scene, generate_views, mock_camera_on, run_look
     from feelit.cell import hardware, mock_world

@@ -13,10 +13,25 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Iterator
 
-__all__ = ["hardware", "config_from_args", "format_relaxed", "MockWorld", "mock_world", "check_log_dir",
+__all__ = ["hardware", "config_from_args", "mock_relaxation", "MOCK_RELAXED_REAL_S", "format_relaxed", "MockWorld", "mock_world", "check_log_dir",
            "log_above", "record_streams", "open_map", "parse_overrides", "parse_workspace"]
 
 log = logging.getLogger(__name__)
+
+
+#: the staleness limits the mock cell runs with, in REAL seconds (the config holds simulated seconds:
+#: these times the speed-up): its controller shares the host with the client, so its streams stall with
+#: the host. Allowed only with safety.mock_cell (refused on a real arm), printed and logged
+MOCK_RELAXED_REAL_S: dict[str, float] = {"safety.ft_stale_s": 0.1, "safety.arm_stale_s": 0.2, "safety.overrun_s": 0.2}
+
+
+def mock_relaxation(speed: float) -> dict[str, Any]:
+    """The overrides that put the probe config on the mock cell at ``speed`` x real time."""
+    from probe.config import MOCK_CELL_STALE_MAX_S
+
+    out: dict[str, Any] = {k: min(MOCK_CELL_STALE_MAX_S, v * speed) for k, v in MOCK_RELAXED_REAL_S.items()}
+    out["safety.mock_cell"] = True
+    return out
 
 
 def parse_overrides(items: list[str]) -> dict[str, str]:
@@ -88,8 +103,6 @@ def config_from_args(args: argparse.Namespace, mock: bool, mock_speed: float) ->
     overrides = parse_overrides(args.overrides)
     relaxed: dict[str, Any] = {}
     if mock:
-        from .demo import mock_relaxation
-
         # the mock controller shares this host (a real one is its own computer): its state stream
         # stalls with the host, so the staleness limits are relaxed (printed, logged)
         relaxed = {k: v for k, v in mock_relaxation(mock_speed).items() if k not in overrides}

@@ -36,24 +36,11 @@ from typing import Any, Sequence, TextIO
 
 import numpy as np
 
+from .cell import mock_relaxation
+
 __all__ = ["DemoOptions", "run_demo", "add_arguments", "register"]
 
 log = logging.getLogger(__name__)
-
-
-#: the staleness limits the mock cell runs with, in REAL seconds (the config holds simulated seconds:
-#: these times the speed-up): its controller shares the host with the client, so its streams stall with
-#: the host. Allowed only with safety.mock_cell (refused on a real arm), printed and logged
-MOCK_RELAXED_REAL_S: dict[str, float] = {"safety.ft_stale_s": 0.1, "safety.arm_stale_s": 0.2, "safety.overrun_s": 0.2}
-
-
-def mock_relaxation(speed: float) -> dict[str, Any]:
-    """The overrides that put the probe config on the mock cell at ``speed`` x real time."""
-    from probe.config import MOCK_CELL_STALE_MAX_S
-
-    out: dict[str, Any] = {k: min(MOCK_CELL_STALE_MAX_S, v * speed) for k, v in MOCK_RELAXED_REAL_S.items()}
-    out["safety.mock_cell"] = True
-    return out
 
 
 @dataclass(frozen=True)

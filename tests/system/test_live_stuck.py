@@ -130,8 +130,10 @@ def test_closing_the_view_does_not_wait_for_a_client_that_never_reads():
         closer = threading.Thread(target=lambda: result.append(view.close(linger_s=0.0)), daemon=True)
         closer.start()
         closer.join(STOP_TIMEOUT_S + CALL_BOUND_S)
-        assert result == [False]  # it returned, and says the server could not hand this client its close frame
-        assert view.close() is False  # idempotent: no second stop, no second wait
+        assert len(result) == 1, "close() waited for the stuck client"  # the promise: it returns in time
+        # almost always False (the server could not hand this client its close frame); in 1 of 3 full-suite
+        # runs the SDK had already dropped the client whose backlog overflowed, and stopped at once (True)
+        assert view.close() is result[0]  # idempotent: no second stop, no second wait
     finally:
         client.abort()
 
