@@ -688,21 +688,59 @@ class URArm(Arm):
         if left > 0:
             self.clock.sleep(left * 1e-9)
 
-    def _run(self, what: str, fn: Any, *args: Any, check: bool = True) -> Any:
+    def _run(self, what: str, fn: Any, *args: Any, check: bool = True, bounded: bool = False) -> Any:
+        """``c.fn(*args)`` under the command lock. ``bounded``: a stop command, waited for at most
+        :data:`STOP_TIMEOUT_S` (:meth:`_call_bounded`)."""
         c = self._control()
         if check:
             self._check_modes(self.state())
-        with self._cmd_lock:
-            self._space()
-            try:
-                ok = getattr(c, fn)(*args)
-            except RuntimeError as e:
-                raise ConnectionLost(f"{what}: {e}") from e
-            finally:
-                self._last_cmd_ns = self.clock.monotonic_ns()  # every command is a watchdog update too
+
+        def call() -> Any:
+            with self._cmd_lock:
+                self._space()
+                try:
+                    return getattr(c, fn)(*args)
+                except RuntimeError as e:
+                    raise ConnectionLost(f"{what}: {e}") from e
+                finally:
+                    self._last_cmd_ns = self.clock.monotonic_ns()  # every command is a watchdog update too
+
+        ok = self._call_bounded(what, call, STOP_TIMEOUT_S) if bounded else call()
         if ok is False:
             raise self._failed(what)
         return ok
+
+    def _call_bounded(self, what: str, call: Any, timeout_s: float) -> Any:
+        """``call()`` on a helper thread, waited for at most ``timeout_s``: a stop must not wait for
+        ever on a controller that went away in the last moments (ur_rtde then retries its connection
+        inside the call for tens of seconds). When it does not return in time, or fails on the link,
+        the link is given up (:attr:`_link_dead`: later commands raise ConnectionLost at once, close()
+        calls nothing more on it) and ConnectionLost is raised; the arm is left to the RTDE watchdog
+        and the controller's own limits."""
+        out: list[tuple[bool, Any]] = []
+        done = threading.Event()
+
+        def run() -> None:
+            try:
+                out.append((True, call()))
+            except BaseException as e:  # noqa: BLE001 (raised on the caller's thread)
+                out.append((False, e))
+            finally:
+                done.set()
+
+        threading.Thread(target=run, name=f"ur-{what}-{self.host}", daemon=True).start()
+        if not done.wait(timeout_s):
+            self._link_dead = f"the controller did not take {what} within {timeout_s:g} s"
+            log.error("UR: %s; the link is given up (the RTDE watchdog and the controller's own limits stop the arm)",
+                      self._link_dead)
+            raise ConnectionLost(f"{what}: {self._link_dead}")
+        ok, v = out[0]
+        if ok:
+            return v
+        if isinstance(v, ConnectionLost):
+            self._link_dead = str(v)
+            log.error("UR: %s; the link is given up", v)
+        raise v
 
     def move_linear(self, pose: Vec6, speed_m_s: float, accel_m_s2: float, asynchronous: bool = False) -> None:
         p = _vec("pose", pose)
@@ -750,17 +788,21 @@ class URArm(Arm):
         a = _positive("decel_m_s2", decel_m_s2, TOOL_ACCEL_MAX_M_S2)
         self._speed_gen += 1
         if self._speeding:
-            self._run("speedStop", "speedStop", a, check=False)
+            self._run("speedStop", "speedStop", a, check=False, bounded=True)
             self._speeding = False  # only once the stop went through
         else:
             c = self._control()
-            with self._cmd_lock:
-                self._space()
-                try:
-                    self._last_cmd_ns = self.clock.monotonic_ns()
-                    c.stopL(a, False)  # returns None in ur_rtde 1.6
-                except RuntimeError as e:
-                    raise ConnectionLost(f"stopL: {e}") from e
+
+            def call() -> None:
+                with self._cmd_lock:
+                    self._space()
+                    try:
+                        self._last_cmd_ns = self.clock.monotonic_ns()
+                        c.stopL(a, False)  # returns None in ur_rtde 1.6
+                    except RuntimeError as e:
+                        raise ConnectionLost(f"stopL: {e}") from e
+
+            self._call_bounded("stopL", call, STOP_TIMEOUT_S)
 
     def move_until_contact(self, twist: Vec6, direction: Vec6 | None = None, accel_m_s2: float = 0.5) -> bool:
         """Move at ``twist`` until the controller detects contact; True when it did.
@@ -794,7 +836,7 @@ class URArm(Arm):
 
     def force_mode_stop(self) -> None:
         try:
-            self._run("forceModeStop", "forceModeStop", check=False)
+            self._run("forceModeStop", "forceModeStop", check=False, bounded=True)
         finally:
             self._in_force = False
 
@@ -880,39 +922,19 @@ class URArm(Arm):
             return
         for what, args in (("forceModeStop", ()), ("speedStop" if speeding else "stopL",
                                                    (2.0,) if speeding else (2.0, False))):
-            if not self._bounded(c, what, args, STOP_TIMEOUT_S):
-                return
-
-    def _bounded(self, c: Any, what: str, args: tuple, timeout_s: float) -> bool:
-        """``c.what(*args)`` under the command lock on a helper thread, waited for at most
-        ``timeout_s``. False (the link given up, logged) when it raised a link error or did not return."""
-        result: list[BaseException | None] = []
-        done = threading.Event()
-
-        def call() -> None:
-            try:
+            def call(what: str = what, args: tuple = args) -> Any:
                 with self._cmd_lock:
-                    getattr(c, what)(*args)
-                result.append(None)
-            except BaseException as e:  # noqa: BLE001 (reported on the caller's thread)
-                result.append(e)
-            finally:
-                done.set()
+                    try:
+                        return getattr(c, what)(*args)
+                    except RuntimeError as e:  # ur_rtde's link errors ("Timeout connecting ...")
+                        raise ConnectionLost(f"{what}: {e}") from e
 
-        threading.Thread(target=call, name=f"ur-{what}-{self.host}", daemon=True).start()
-        if not done.wait(timeout_s):
-            self._link_dead = f"the controller did not take {what} within {timeout_s:g} s"
-            log.error("UR stop: %s; the link is given up (the RTDE watchdog and the controller's own limits stop "
-                      "the arm)", self._link_dead)
-            return False
-        err = result[0]
-        if isinstance(err, RuntimeError):  # ur_rtde's link errors ("Timeout connecting ...")
-            self._link_dead = f"{what} failed: {err}"
-            log.error("UR stop: %s; the link is given up", self._link_dead)
-            return False
-        if err is not None:
-            log.error("UR stop: %s failed: %s", what, err)
-        return True
+            try:
+                self._call_bounded(what, call, STOP_TIMEOUT_S)
+            except ConnectionLost:
+                return  # logged; the link is given up
+            except Exception as e:
+                log.error("UR stop: %s failed: %s", what, e)
 
     @property
     def in_force_mode(self) -> bool:

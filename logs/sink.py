@@ -168,10 +168,13 @@ class ProcessSink:
     def __init__(self, path: str | os.PathLike[str], chunk_size: int, compression: str, library: str) -> None:
         if compression not in COMPRESSION:
             raise ValueError(f"compression must be one of {sorted(COMPRESSION)}, got {compression!r}")
-        # this file run as a script in isolated mode: the child imports mcap and the standard library only
-        # (not the logs package, which pulls numpy: 0.25 s more start-up), and not this folder's modules
-        cmd = [sys.executable, "-I", os.path.abspath(__file__), os.fspath(path), str(int(chunk_size)), compression,
-               library]
+        # this file run as a script: the child imports mcap and the standard library only (not the logs
+        # package, which pulls numpy: 0.25 s more start-up). Through -c with sys.path[0] dropped, so that
+        # neither the working directory nor this folder's modules shadow a library's, while PYTHONPATH
+        # and site-packages stay as the client has them
+        boot = "import sys, runpy; del sys.path[0]; sys.argv = sys.argv[1:]; runpy.run_path(sys.argv[0], run_name='__main__')"
+        cmd = [sys.executable, "-c", boot, os.path.abspath(__file__), os.fspath(path), str(int(chunk_size)),
+               compression, library]
         self._proc = subprocess.Popen(cmd, stdin=subprocess.PIPE, stdout=subprocess.PIPE, start_new_session=True,
                                       close_fds=True)
         assert self._proc.stdin is not None and self._proc.stdout is not None
@@ -203,6 +206,7 @@ class ProcessSink:
         if not self._ready:
             self._proc.kill()
             self._close_pipes()
+            self._reap()
             raise OSError(f"log writer process did not start: {self._error or 'no answer'}")
 
     @property
@@ -268,20 +272,14 @@ class ProcessSink:
         if not ok:
             self._proc.kill()
             self._error = self._error or f"no answer in {REPLY_TIMEOUT_S:.0f} s"
-        try:
-            self._proc.wait(REPLY_TIMEOUT_S)
-        except subprocess.TimeoutExpired:
-            self._proc.kill()
+        self._reap()
         if self._error is not None or not self._done:
             raise OSError(f"log writer process failed: {self._error}")
 
     def abandon(self) -> None:
         """Close the pipe: the child closes its chunk and exits, the ``.part`` stays unfinished."""
         self._close_pipes()
-        try:
-            self._proc.wait(REPLY_TIMEOUT_S)
-        except subprocess.TimeoutExpired:
-            self._proc.kill()
+        self._reap()
 
     def child_cpu_s(self) -> float | None:
         """The child's user + system CPU time (s), known once it has finished."""
@@ -290,6 +288,20 @@ class ProcessSink:
     def _close_pipes(self) -> None:
         try:
             self._proc.stdin.close()  # type: ignore[union-attr]
+        except OSError:
+            pass
+
+    def _reap(self) -> None:
+        """Wait for the child (killed after REPLY_TIMEOUT_S), then close its reply pipe (no zombie, no
+        open descriptor left behind)."""
+        try:
+            self._proc.wait(REPLY_TIMEOUT_S)
+        except subprocess.TimeoutExpired:
+            self._proc.kill()
+            self._proc.wait()
+        self._reader.join(1.0)
+        try:
+            self._proc.stdout.close()  # type: ignore[union-attr]
         except OSError:
             pass
 
@@ -360,7 +372,10 @@ def _serve(inp: int, out: int, path: str, chunk_size: int, compression: str, lib
             elif k == "flush":
                 w.flush()
             elif k == "sync":
-                _send(out, ("ack", op[1]))
+                try:
+                    _send(out, ("ack", op[1]))
+                except OSError:  # the client is gone: what is still in the pipe is written all the same
+                    pass
             elif k == "finish":
                 w.finish()
                 fh.flush()
@@ -374,7 +389,7 @@ def _serve(inp: int, out: int, path: str, chunk_size: int, compression: str, lib
 
 
 def main(argv: list[str] | None = None) -> int:
-    """``python -I logs/sink.py PATH CHUNK_SIZE COMPRESSION LIBRARY``: the child (started by
+    """``python logs/sink.py PATH CHUNK_SIZE COMPRESSION LIBRARY``: the child (started by
     :class:`ProcessSink`; frames on stdin, replies on stdout)."""
     ap = argparse.ArgumentParser(prog="logs/sink.py", description="feelit's MCAP writer process")
     ap.add_argument("path")

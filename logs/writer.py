@@ -204,7 +204,11 @@ class SessionLog:
         self._sink: Sink
         if writer == "process":
             fh.close()
-            self._sink = ProcessSink(self.part_path, chunk_size, compression, library)
+            try:
+                self._sink = ProcessSink(self.part_path, chunk_size, compression, library)
+            except BaseException:
+                self.part_path.unlink(missing_ok=True)  # empty: nothing for `feelit recover`, nothing to refuse
+                raise
         else:
             self._sink = ThreadSink(fh, chunk_size, compression, library)
         self._fast = fast_cdr
@@ -536,8 +540,11 @@ class SessionLog:
     def __exit__(self, exc_type: Any, exc: Any, tb: Any) -> None:
         if exc_type is None:
             self.close("closed")
-        else:
+            return
+        try:
             self.close(f"exception: {exc_type.__name__}: {exc}"[:500])
+        except OSError as e:  # the writer failed too: say so, and let the exception in flight (Ctrl-C...) go on
+            log.error("%s", e)
 
     # ------------------------------------------------------------------ writer thread
 

@@ -242,7 +242,9 @@ class GapCauses:
     def before_sleep(self, now_ns: int, sched: tuple[int, int] | None) -> None:
         self._slept = None if sched is None else (now_ns, sched[0], sched[1])
 
-    def after_wake(self, now_ns: int, sched: tuple[int, int] | None) -> None:
+    def after_wake(self, now_ns: int, sched: tuple[int, int] | None, slept_flag: bool = True) -> None:
+        """The monitor woke (``slept_flag``) or ran a round of checks without sleeping (``False``, right
+        after :meth:`before_sleep` with the same reading: no period is subtracted, the gap is work)."""
         woke, slept = self._woke, self._slept
         self._woke = None if sched is None else (now_ns, sched[0], sched[1])
         self._slept = None
@@ -251,7 +253,7 @@ class GapCauses:
         w_cpu, w_os = slept[1] - woke[1], slept[2] - woke[2]
         blocked = slept[0] - woke[0] - w_cpu - w_os
         s_cpu, s_os = sched[0] - slept[1], sched[1] - slept[2]
-        lock = now_ns - slept[0] - self.period_ns - s_cpu - s_os
+        lock = now_ns - slept[0] - (self.period_ns if slept_flag else 0) - s_cpu - s_os
         blocked, lock = max(blocked, 0), max(lock, 0)
         os_wait = w_os + s_os
         self.os_wait_ns += os_wait

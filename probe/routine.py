@@ -354,8 +354,12 @@ class _Runner:
             if causes is not None:
                 causes.before_sleep(time.monotonic_ns(), self.sched.read())  # type: ignore[union-attr]
             self.clock.sleep(self.period)
-        if causes is not None:
-            causes.after_wake(time.monotonic_ns(), self.sched.read())  # type: ignore[union-attr]
+            if causes is not None:
+                causes.after_wake(time.monotonic_ns(), self.sched.read())  # type: ignore[union-attr]
+        elif causes is not None:  # a sleep of no length: the gap since the last wake-up is all work
+            t, sc = time.monotonic_ns(), self.sched.read()  # type: ignore[union-attr]
+            causes.before_sleep(t, sc)
+            causes.after_wake(t, sc, slept_flag=False)
         self.arm.heartbeat()  # a hung loop stops feeding the arm's watchdog (UR: the controller stops)
         woke = self.clock.monotonic_ns()
         gap = 0 if self.prev_tick_ns is None else woke - self.prev_tick_ns

@@ -226,9 +226,10 @@ def test_broken_control_connection_fails_the_command_not_hangs():
 
 def test_stop_after_the_controller_died_returns_in_bounded_time():
     """The controller process is killed right after a speed command, before the state stream's
-    staleness limit can tell: ur_rtde then retries its connection inside forceModeStop for tens of
-    seconds (over 40 s measured). stop() gives the link up after STOP_TIMEOUT_S, close() returns,
-    and every later command is ConnectionLost at once. The bound allows 3 s for a loaded host."""
+    staleness limit can tell: ur_rtde then retries its connection inside a stop command for tens of
+    seconds (over 40 s measured). The abort path's stop_linear raises ConnectionLost within
+    STOP_TIMEOUT_S (the link given up), stop() and close() return, and every later command is
+    ConnectionLost at once. The bound allows 3 s for a loaded host."""
     import os
     import threading
 
@@ -244,10 +245,16 @@ def test_stop_after_the_controller_died_returns_in_bounded_time():
         done = threading.Event()
         took: list[float] = []
 
+        errors: list[BaseException] = []
+
         def stop_and_close():
             t0 = time.monotonic()
-            arm.stop()
+            try:  # the probe's abort path: stopL, then forceModeStop (probe.routine._Runner.safe_stop)
+                arm.stop_linear(0.5)
+            except ConnectionLost as e:
+                errors.append(e)
             took.append(time.monotonic() - t0)
+            arm.stop()
             arm.close()
             took.append(time.monotonic() - t0)
             done.set()
@@ -255,6 +262,8 @@ def test_stop_after_the_controller_died_returns_in_bounded_time():
         threading.Thread(target=stop_and_close, daemon=True).start()
         assert done.wait(STOP_TIMEOUT_S * 2 + 10), "stop/close hung on a dead controller"
         assert took[0] < STOP_TIMEOUT_S + 3.0, took
+        # the stop either failed on the link at once or was given up after the bound: ConnectionLost
+        assert len(errors) == 1, "stopL on a dead controller returned as if it had stopped the arm"
         with pytest.raises(ConnectionLost):
             arm.speed_linear((0.0, 0.0, -0.005, 0.0, 0.0, 0.0), 0.2)
     finally:

@@ -87,10 +87,19 @@ def test_gap_causes_splits_a_gap_into_its_parts():
     assert s["longest_gap"] == 7.3 and s["longest_gap_cpu"] == 0.25
     assert s["longest_gap_os_wait"] == 1.05 and s["longest_gap_blocked"] == 0.05
     assert s["longest_gap_lock_wait"] == 3.95 and s["max_lock_wait"] == 3.95
+    # a round of checks without a sleep (between two controller commands): the gap since the last
+    # wake-up is all work; here 7.4 ms of which 0.1 CPU and 0.3 OS wait, so 7.0 blocked in a command
+    t1 = 73 * ms // 10 + 74 * ms // 10
+    reading = (ms // 4 + ms // 10, ms + ms // 20 + 3 * ms // 10)
+    c.before_sleep(t1, reading)
+    c.after_wake(t1, reading, slept_flag=False)
+    s = c.summary_ms()
+    assert s["longest_gap"] == 7.4 and s["longest_gap_blocked"] == 7.0 and s["longest_gap_lock_wait"] == 0.0
+    assert s["longest_gap_os_wait"] == 0.3 and s["max_blocked"] == 7.0
     # a missing reading (no schedstat) skips that gap instead of attributing it wrongly
-    c.before_sleep(8 * ms, None)
+    c.before_sleep(16 * ms, None)
     c.after_wake(100 * ms, (ms, 2 * ms))
-    assert c.summary_ms()["longest_gap"] == 7.3
+    assert c.summary_ms()["longest_gap"] == 7.4
 
 
 def test_gap_causes_sees_another_thread_holding_the_interpreter_lock():
