@@ -791,18 +791,7 @@ class URArm(Arm):
             self._run("speedStop", "speedStop", a, check=False, bounded=True)
             self._speeding = False  # only once the stop went through
         else:
-            c = self._control()
-
-            def call() -> None:
-                with self._cmd_lock:
-                    self._space()
-                    try:
-                        self._last_cmd_ns = self.clock.monotonic_ns()
-                        c.stopL(a, False)  # returns None in ur_rtde 1.6
-                    except RuntimeError as e:
-                        raise ConnectionLost(f"stopL: {e}") from e
-
-            self._call_bounded("stopL", call, STOP_TIMEOUT_S)
+            self._run("stopL", "stopL", a, False, check=False, bounded=True)  # returns None in ur_rtde 1.6
 
     def move_until_contact(self, twist: Vec6, direction: Vec6 | None = None, accel_m_s2: float = 0.5) -> bool:
         """Move at ``twist`` until the controller detects contact; True when it did.
@@ -922,15 +911,8 @@ class URArm(Arm):
             return
         for what, args in (("forceModeStop", ()), ("speedStop" if speeding else "stopL",
                                                    (2.0,) if speeding else (2.0, False))):
-            def call(what: str = what, args: tuple = args) -> Any:
-                with self._cmd_lock:
-                    try:
-                        return getattr(c, what)(*args)
-                    except RuntimeError as e:  # ur_rtde's link errors ("Timeout connecting ...")
-                        raise ConnectionLost(f"{what}: {e}") from e
-
             try:
-                self._call_bounded(what, call, STOP_TIMEOUT_S)
+                self._run(what, what, *args, check=False, bounded=True)
             except ConnectionLost:
                 return  # logged; the link is given up
             except Exception as e:

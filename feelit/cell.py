@@ -13,8 +13,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Iterator
 
-__all__ = ["hardware", "config_from_args", "mock_relaxation", "MOCK_RELAXED_REAL_S", "format_relaxed", "MockWorld", "mock_world", "check_log_dir",
-           "log_above", "record_streams", "open_map", "parse_overrides", "parse_workspace"]
+__all__ = ["hardware", "config_from_args", "mock_relaxation", "MOCK_RELAXED_REAL_S", "format_relaxed", "MockWorld",
+           "mock_world", "check_log_dir", "log_above", "record_streams", "open_map", "parse_overrides", "parse_workspace"]
 
 log = logging.getLogger(__name__)
 

@@ -263,7 +263,7 @@ def run_demo(opts: DemoOptions, out: TextIO | None = None) -> dict[str, Any]:
         # views are generated over the scene's table and checked against the workspace box, as `feelit look`'s
         T_tc = pose_matrix(MOCK_T_TOOL_CAMERA)
         x0, x1, y0, y1 = scene.extent_m
-        views = generate_views((x0, y0, x1, y1), scene.table_z_m, T_tc, opts.views, distance_m=0.75, tilt_deg=35.0)
+        views = generate_views((x0, y0, x1, y1), scene.table_z_m, T_tc, opts.views)
         check_views(views, cfg, scene.table_z_m)
 
         with URArm(rig.robot_host, clock=clock, watchdog_hz=rig.watchdog_hz,

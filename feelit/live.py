@@ -43,9 +43,10 @@ __all__ = ["LiveView", "LiveConfig", "parse_live_address", "THROTTLE_HZ", "SESSI
 log = logging.getLogger(__name__)
 
 #: topic prefix -> the most messages per second a viewer gets (first match wins). The cost is per message
-#: sent (about 60 us of CPU each, half in the publishing call, half in the SDK's server thread; measured
-#: with bench/bench_live.py), so the rates are what a person watching needs: a force plot at 50 Hz is a
-#: smooth line, the 3D panel follows the arm at 30 Hz, the arm's other topics are read as numbers
+#: sent (about 80 us of CPU each: 2.7 % of a core at 303 messages/s, 1.5 % at 148, bench/bench_live.py on
+#: a quiet machine; 20-26 us of it in the publishing call, the rest in the SDK's server thread), so the
+#: rates are what a person watching needs: a force plot at 50 Hz is a smooth line, the 3D panel follows
+#: the arm at 30 Hz, the arm's other topics are read as numbers
 THROTTLE_HZ: tuple[tuple[str, float], ...] = (("/ft/", 50.0), ("/arm/", 20.0), ("/tf", 30.0))
 #: messages per client the server keeps before it drops the oldest (a slow or stuck viewer)
 BACKLOG = 1024

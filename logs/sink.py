@@ -89,6 +89,13 @@ class Sink(Protocol):
     def abandon(self) -> None:
         """Close the file as it is (after a failure; the ``.part`` stays for ``feelit recover``)."""
 
+    @property
+    def pid(self) -> int | None:
+        """The writing process's pid when it is not this one."""
+
+    def child_cpu_s(self) -> float | None:
+        """That process's CPU time (s) once it has finished; None for this process."""
+
 
 def _writer(fh: BinaryIO, chunk_size: int, compression: str, library: str) -> McapWriter:
     w = McapWriter(fh, chunk_size=chunk_size, compression=COMPRESSION[compression])
@@ -109,12 +116,17 @@ class ThreadSink:
         self.add_attachment = self._w.add_attachment
         self.flush = self._w.flush
 
+    pid = None  #: written in this process
+
     def commit(self) -> None:
         pass
 
     def sync(self, timeout_s: float) -> bool:
         self._w.flush()
         return True
+
+    def child_cpu_s(self) -> float | None:
+        return None
 
     def finish(self) -> None:
         self._w.finish()
@@ -248,7 +260,7 @@ class ProcessSink:
             return
         ops, self._ops = self._ops, []
         try:
-            _send(self._out, tuple(ops))
+            _send(self._out, ops)
         except OSError as e:  # the child is gone
             self._fail(f"log writer process {self._proc.pid} ended ({e.strerror or e})")
             raise OSError(f"log writer process failed: {self._error}") from None

@@ -453,13 +453,12 @@ class SessionLog:
     @property
     def writer_pid(self) -> int | None:
         """The writer process's pid (None when writing in this process)."""
-        return getattr(self._sink, "pid", None)
+        return self._sink.pid
 
     @property
     def writer_process_cpu_s(self) -> float | None:
         """The writer process's CPU time (s), known after :meth:`close`; None when writing in this process."""
-        f = getattr(self._sink, "child_cpu_s", None)
-        return None if f is None else f()
+        return self._sink.child_cpu_s()
 
     @property
     def closed(self) -> bool:
@@ -580,8 +579,12 @@ class SessionLog:
                                                      "close_reason": getattr(self, "_stop_reason", "closed")})
         self._sink.finish()
 
-    def _flush_chunk(self) -> None:
-        self._sink.flush()
+    def _flush_chunk(self, wait: bool = False) -> None:
+        """Close the open chunk; ``wait``: until the sink confirms it is in the file (``flush()``)."""
+        if not wait:
+            self._sink.flush()
+        elif not self._sink.sync(REPLY_TIMEOUT_S):
+            raise OSError("the log writer process did not confirm a flush")
         self._last_flush = time.monotonic()
         self._dirty = False
         self._stats.chunks_flushed += 1
@@ -698,11 +701,7 @@ class SessionLog:
             _, name, data, media_type, t = item
             self._sink.add_attachment(create_time=0, log_time=t, name=name, media_type=media_type, data=data)
         elif kind == _SYNC:
-            if not self._sink.sync(REPLY_TIMEOUT_S):
-                raise OSError("the log writer process did not confirm a flush")
-            self._last_flush = time.monotonic()
-            self._dirty = False
-            self._stats.chunks_flushed += 1
+            self._flush_chunk(wait=True)
             item[1].set()
 
     def _handle_arm(self, st: ArmState, prefix: str, frame_id: str) -> None:

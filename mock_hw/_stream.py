@@ -30,8 +30,6 @@ _POLL_S = 0.05
 _MAX_LAG_S = 1.0
 
 
-
-
 class StreamingSensorMock:
     """A request thread and a paced stream thread.
 
@@ -147,10 +145,9 @@ class StreamingSensorMock:
                     continue
                 # the device's own timeline: this sample is due at next_ns - period (mock clock); when
                 # this thread runs late, the sample leaves now but carries the time it was due (what a
-                # timestamping interface would record for a device that keeps its rate)
-                # (the clock and the wall clock read together here, not `now` from the loop's top: a thread
-                # preempted in between stamped one sample late by the preemption, and the samples after it,
-                # correctly stamped, then fell before it: a false gap in the driver's stamps)
+                # timestamping interface would record for a device that keeps its rate). The two clocks are
+                # read together, not `now` from the loop's top: a thread preempted in between stamped one
+                # sample late, and the samples after it fell before it (false gaps in the driver's stamps)
                 t_clk, wall = clock_and_wall(clock)
                 self.sample_due_wall_s = wall - (t_clk - (next_ns - period_ns)) * real_s_per_ns
                 w = self._send_sample()

@@ -73,11 +73,12 @@ def session_gc() -> Iterator[None]:
 
     Why: unfrozen at the end of each probe, the whole heap is old again and the collector soon runs
     a full collection of it, at a moment of its choosing between two probes. That holds every
-    thread of the client (measured: 13-30 ms after a plain mock probe, 50-100 ms in the demo with its
-    map and open3d loaded), and with them the arm's state poller (ur_rtde keeps only the latest
-    controller sample: every one in that time is lost; the demo's logs showed 70-120 such arm
-    gaps after the probes) and the RTDE watchdog's kicker (10 Hz on a real arm: a 100 ms pause and
-    the controller stops the program under the resting arm). Frozen objects are never scanned;
+    thread of the client (one full collection of a probe client's heap: 54 ms, bench_monitor.py),
+    and with them the arm's state poller (ur_rtde keeps only the latest controller sample: every
+    one in that time is lost) and the RTDE watchdog's kicker (10 Hz on a real arm: a 100 ms pause
+    and the controller stops the program under the resting arm). Measured on the demo: arm-stream
+    gaps 94-120 per log (longest 132-203 ms simulated) before, 82-90 (105-128 ms) after; most of
+    what is left is the mock controller's own skipped steps. Frozen objects are never scanned;
     what becomes cyclic garbage among them waits until the session ends."""
     global _session_depth
     _session_depth += 1

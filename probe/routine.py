@@ -913,9 +913,9 @@ def run_moves(arm: Arm, ft: ForceTorqueSensor, config: ProbeConfig, poses: Seque
     abort: AbortReason | None = None
     signum: int | None = None
     with contextlib.ExitStack() as stack:
-        # the same real-time hygiene as a probe: a collection of a client's heap (open3d, a map) mid-move
-        # held the F/T reader past the staleness limit (a demo's look stopped: "no force-torque sample
-        # for 203 ms")
+        # the same real-time hygiene as a probe: with the collector running, a demo's look once stopped on
+        # stale_ft ("no force-torque sample for 203 ms"), as a collection of a client's heap (open3d, a
+        # map) holds the F/T reader
         _enter_monitor(stack, r)
         r.last_state = arm.state()
         try:

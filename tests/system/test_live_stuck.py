@@ -131,8 +131,9 @@ def test_closing_the_view_does_not_wait_for_a_client_that_never_reads():
         closer.start()
         closer.join(STOP_TIMEOUT_S + CALL_BOUND_S)
         assert len(result) == 1, "close() waited for the stuck client"  # the promise: it returns in time
-        # almost always False (the server could not hand this client its close frame); in 1 of 3 full-suite
-        # runs the SDK had already dropped the client whose backlog overflowed, and stopped at once (True)
+        # usually False (the server could not hand this client its close frame); once in three full-suite
+        # runs it was True, the server stopping in time; why was not found (a guess: the SDK dropping
+        # the overflowing client), so the test holds the promise only, not which way it was kept
         assert view.close() is result[0]  # idempotent: no second stop, no second wait
     finally:
         client.abort()
