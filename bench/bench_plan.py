@@ -5,12 +5,13 @@ cost of a plan.
    mislabels some patches, the calibrated vision model fitted on held-out renders), mapped once per
    seed; then K = 3, 6 and 9 touches chosen by
 
-   * ``planner``: :func:`estimator.map.plan.plan_touches` (what ``feelit plan`` and the demo run),
-     re-planned after each touch; the region is the map's segment at the target
+   * ``planner``: :func:`estimator.map.plan.plan_touches` with its defaults (what ``feelit plan``
+     and the demo run: the decision plus 0.5 voxels per nat of class information), re-planned
+     after each touch; the region is the map's segment at the target
      (:meth:`SemanticMap.select_segment`, default :class:`RegionConfig`);
-   * ``planner cw=W`` (``--class-weights W,...``): the same planner valuing class information
-     too: ``W`` voxels of gain per nat of expected class-entropy reduction
-     (``PlanConfig.class_weight``, :func:`estimator.plan.touch_value`);
+   * ``planner cw=W`` (``--class-weights W,...``): the same planner with another weight of the
+     class information: ``W`` voxels of gain per nat of expected class-entropy reduction
+     (``PlanConfig.class_weight``, :func:`estimator.plan.touch_value`; 0: the decision alone);
    * ``random``: a uniformly random target among the planner's valid candidates (reachable,
      tool-facing, the drag on one segment), the same region rule;
    * ``ground truth``: the demo's former heuristic, which knows where the patches are: the
@@ -121,7 +122,7 @@ def run_seed(seed: int, ks: tuple[int, ...], views: int, size: tuple[int, int], 
     for strat in names:
         # the same measurement noise stream for every planner variant and the base strategies
         rng = np.random.default_rng([seed, STRATEGIES.index(strat) if strat in STRATEGIES else 0])
-        cw = float(strat.split("cw=")[1]) if "cw=" in strat else 0.0
+        cw = float(strat.split("cw=")[1]) if "cw=" in strat else pc.class_weight
         m = fork(smap)
         row = [base]
         if strat == "ground truth":
@@ -197,7 +198,8 @@ def main() -> None:
     ap.add_argument("--probe-sd", type=float, default=0.01, help="simulated measurement noise sd [0.01]")
     ap.add_argument("--threshold", type=float, default=0.25)
     ap.add_argument("--class-weights", default="", metavar="W,...",
-                    help="also run the planner valuing class information with these weights (voxels per nat)")
+                    help="also run the planner with these weights of class information (voxels per nat; 0: "
+                         "the decision alone)")
     ap.add_argument("--no-cost", action="store_true", help="skip the plan-cost measurement")
     args = ap.parse_args()
     try:

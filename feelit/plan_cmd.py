@@ -6,7 +6,8 @@
                 [--workspace X0,Y0,Z0,X1,Y1,Z1] [--set SECTION.KEY=VALUE] [--region-radius M] ...
 
 Ranks candidate touches by the expected reduction in the number of surface voxels whose decision
-``E[mu] < T`` is wrong (:mod:`estimator.plan`, :mod:`estimator.map.plan`), over reachable,
+``E[mu] < T`` is wrong, plus ``--class-weight`` voxels per nat of expected class information
+(:mod:`estimator.plan`, :mod:`estimator.map.plan`), over reachable,
 tool-facing, workspace-valid target points (the probe config's ``validate``: the workspace box and
 the motion's geometry), prints them with their gain and the region each touch would update, and
 writes the best K as a targets file that ``feelit probe --targets`` reads (:mod:`probe.targets`).
@@ -43,6 +44,8 @@ def register(subparsers: Any) -> None:
     p.add_argument("--spacing", type=float, default=0.05, metavar="M", help="candidate spacing on a segment (m) [0.05]")
     p.add_argument("--candidates", type=int, default=48, metavar="N",
                    help="candidates valued (the N with the most expected wrong decisions in their region) [48]")
+    p.add_argument("--class-weight", type=float, default=0.5, metavar="W",
+                   help="voxels of gain per nat of expected class information (0: the decision alone) [0.5]")
     p.add_argument("--show", type=int, default=10, metavar="N", help="candidates printed [10]")
     add_region_arguments(p)
     p.set_defaults(func=plan_cmd)
@@ -55,11 +58,12 @@ def format_candidates(plan: Any, n: int, table_symbol: str = "mu") -> str:
     lines = [f"surface: {plan.n_surface} voxels, expected wrong decisions E[{table_symbol}] < {plan.threshold:g} now: "
              f"{plan.err_total:.1f} ({pct:.1f}%)",
              f"candidates valued: {len(plan.candidates)}; candidate cells left out: {left}",
-             f"{'rank':<5}{'gain':>7}{'now':>8}{'after':>8}  {'class':<10}{'P<T':>5}  {'E[psi]':>6}  "
+             f"{'rank':<5}{'gain':>7}{'now':>8}{'after':>8}{'nats':>8}  {'class':<10}{'P<T':>5}  {'E[psi]':>6}  "
              f"{'target point (m)':<26} region"]
     for i, c in enumerate(plan.candidates[:n]):
         pt = "[" + ", ".join(f"{v:.3f}" for v in c.point_m) + "]"
-        lines.append(f"{i:<5}{c.gain:7.1f}{c.err_now:8.1f}{c.err_after:8.1f}  {c.class_name:<10}{c.prob_below:5.2f}  "
+        lines.append(f"{i:<5}{c.gain:7.1f}{c.err_now:8.1f}{c.err_after:8.1f}{c.class_gain:8.1f}  {c.class_name:<10}"
+                     f"{c.prob_below:5.2f}  "
                      f"{c.psi_mean:6.3f}  {pt:<26} {c.describe()}")
     return "\n".join(lines)
 
@@ -71,7 +75,8 @@ def write_targets(path: str | Path, candidates: Sequence[Any], overwrite: bool =
         raise ValueError(f"--out {p} exists (pass --overwrite or another name)")
     if not p.parent.is_dir():
         raise ValueError(f"--out {p}: folder {p.parent} does not exist")
-    rows = ["# written by `feelit plan`: the best touches by expected reduction of wrong decisions", ""]
+    rows = ["# written by `feelit plan`: the best touches by expected reduction of wrong decisions "
+            "(plus class information)", ""]
     for i, c in enumerate(candidates):
         rows += ["[[target]]", f'name = "plan{i}"',
                  "point_m = [" + ", ".join(repr(round(float(v), 4)) for v in c.point_m) + "]",
@@ -106,7 +111,8 @@ def plan_cmd(args: argparse.Namespace) -> int:
     thr = args.threshold if args.threshold is not None else (table.decision.threshold if table.decision else 0.25)
     if not math.isfinite(thr):
         raise ValueError(f"--threshold must be finite, got {args.threshold}")
-    pc = plan_config(cfg, max_tilt_deg=args.max_tilt_deg, spacing_m=args.spacing, max_candidates=args.candidates)
+    pc = plan_config(cfg, max_tilt_deg=args.max_tilt_deg, spacing_m=args.spacing, max_candidates=args.candidates,
+                     class_weight=args.class_weight)
     smap = SemanticMap.load(args.map, table)
     plan = plan_touches(smap, thr, region=rc, config=pc, valid=target_validator(cfg))
     print(format_candidates(plan, args.show, table.symbol))

@@ -41,7 +41,7 @@ def add_region_arguments(p: argparse.ArgumentParser) -> None:
     g.add_argument("--region-normal-deg", type=_off_or_float, default=20.0, metavar="DEG",
                    help="... and their surface normals by at most DEG degrees, or 'off' [20]")
     g.add_argument("--region-any-class", action="store_true",
-                   help="join neighbours of different argmax classes (colour and normals only)")
+                   help="join neighbours the network labelled differently (colour and normals only)")
     g.add_argument("--region-min-voxels", type=int, default=20, metavar="N",
                    help="segments smaller than this are not offered to the planner [20]")
 

@@ -29,7 +29,7 @@ from typing import Any, Callable, Sequence
 import numpy as np
 
 from .base import Region
-from .select import RegionConfig, describe_region, segment_labels, select_segment, surface_colours, surface_normals
+from .select import RegionConfig, describe_region, majority_label, segment_labels, select_segment, surface_colours, surface_normals
 
 log = logging.getLogger(__name__)
 
@@ -48,7 +48,12 @@ class PlanConfig:
     ``max_listed_voxels``: voxels listed per
     region; ``n_nodes``: quadrature nodes of the measurement (:func:`estimator.plan.psi_nodes`);
     ``class_weight``: voxels of gain per nat of expected class-entropy reduction
-    (:func:`estimator.plan.touch_value`; 0: the decision alone).
+    (:func:`estimator.plan.touch_value`; 0: the decision alone). The default 0.5 lets the
+    decision lead while its gains are large (a wrong-decision patch is worth about 300 voxels,
+    a 600-voxel patch split 50/50 between two classes 0.5 x 600 x 0.69 = 208) and spends the
+    touches the decision no longer needs on the classes: on the demo scenes (seeds 0-4,
+    ``bench/bench_plan.py``) it leaves decision accuracy where 0 leaves it (0.971 at K = 3, 6,
+    9) and raises class accuracy at K = 6 from 0.800 to 0.846; 0.25 gave 0.829, 2 the same 0.846.
     """
 
     max_tilt_deg: float = 10.0
@@ -59,7 +64,7 @@ class PlanConfig:
     per_segment: int = 4
     max_listed_voxels: int = 192
     n_nodes: int = 48
-    class_weight: float = 0.0
+    class_weight: float = 0.5
 
     def __post_init__(self) -> None:
         cw = float(self.class_weight)
@@ -85,7 +90,8 @@ class Candidate:
     """One valued touch: the target ``point_m`` (drag start, base frame, m), its unit ``normal``,
     the segment and its class, the ``region`` a touch there updates, and the value
     (:class:`estimator.plan.TouchValue` entries, in voxels): ``gain``, ``err_now``, ``err_after``;
-    ``prob_below``: the region's mean ``P(psi < threshold)`` now; ``psi_mean``: the expected
+    ``class_gain``: the expected class-entropy reduction over the region (voxel-nats; ``gain``
+    holds ``class_weight`` times it); ``prob_below``: the region's mean ``P(psi < threshold)`` now; ``psi_mean``: the expected
     measurement."""
 
     point_m: tuple[float, float, float]
@@ -98,6 +104,7 @@ class Candidate:
     err_after: float
     prob_below: float
     psi_mean: float
+    class_gain: float = 0.0
 
     def describe(self) -> str:
         """The region in one line (:func:`estimator.map.select.describe_region`)."""
@@ -193,7 +200,7 @@ def plan_touches(smap: Any, threshold: float, *, region: RegionConfig | None = N
     # what a touch can at most remove from a voxel: its decision error, plus its weighted class entropy
     gain_v = err_v + pc.class_weight * class_entropy(uq.class_probs)[inv] if pc.class_weight > 0 else err_v
     normals = surface_normals(smap)
-    labels = segment_labels(vox, argmax if rc.same_class else None,
+    labels = segment_labels(vox, majority_label(counts) if rc.same_class else None,
                             surface_colours(smap) if rc.colour_tol is not None else None,
                             normals if rc.normal_tol_deg is not None else None, rc)
     rejected = {"small segment": 0, "segment edge": 0, "tilted": 0, "drag leaves the segment": 0, "not valid": 0}
@@ -290,7 +297,7 @@ def plan_touches(smap: Any, threshold: float, *, region: RegionConfig | None = N
     out = [Candidate(point_m=tuple(float(v) for v in target[i]), normal=tuple(float(v) for v in cnormal[cand[i]]),
                      segment=int(c_lab[cand[i]]), class_name=names[int(argmax[centre[cand[i]]])], region=regions[i],
                      gain=float(tv.gain[i]), err_now=float(tv.err_now[i]), err_after=float(tv.err_after[i]),
-                     prob_below=float(pb[i]), psi_mean=float(tv.psi_mean[i]))
+                     prob_below=float(pb[i]), psi_mean=float(tv.psi_mean[i]), class_gain=float(tv.class_gain[i]))
            for i in range(len(regions))]
     out.sort(key=lambda c: -c.gain)
     return Plan(out, thr, plan.err_total, n, labels, rejected, pool)

@@ -11,7 +11,7 @@ the caller (its current posterior argmax).
 
 Regions without ground truth (:class:`RegionConfig`, :func:`segment_labels`,
 :func:`select_segment`): the surface is split into parts of 26-connected voxels whose
-neighbours share the argmax class, have similar fused colour and continuous surface
+neighbours share the network's most frequent label, have similar fused colour and continuous surface
 normals (the TSDF gradient, :func:`surface_normals`); a touch updates the part that holds
 the contact voxel, cut to a ball of ``RegionConfig.radius_m`` around the contact.
 """
@@ -45,7 +45,8 @@ class RegionConfig:
     """How a touch's region is cut out of the map's surface (what the system knows, no ground truth).
 
     Two 26-neighbouring surface voxels belong to the same part when (each test can be switched
-    off): they have the same posterior argmax class (``same_class``); their fused colours differ
+    off): the network saw them as the same class, i.e. their most frequent labels over the
+    frames agree (``same_class``); their fused colours differ
     by at most ``colour_tol`` (Euclidean RGB distance on a 0-1 scale: the demo's texture changes a
     voxel's colour by up to ~0.07 from its neighbour's, the ice / snow edge by ~0.27; ``None`` =
     off); their surface normals differ by at most ``normal_tol_deg`` degrees (``None`` = off; a
@@ -53,6 +54,15 @@ class RegionConfig:
     holding the surface voxel nearest the contact, cut to the ball of ``radius_m`` (m) around it,
     so that one touch never speaks for a whole floor. Parts smaller than ``min_voxels`` are not
     offered as segments (a touch still selects them).
+
+    Why the labels and not the posterior's argmax class: where vision cannot tell two classes
+    apart (the demo's network calls concrete "rock"; the calibrated vision model then gives such
+    a voxel about 50/50 rock / concrete), the posterior argmax flips from voxel to voxel with
+    small differences in the label counts, and cut a patch into pieces (72-97 % of a demo patch
+    in its largest same-argmax part, seed 0). The network's labels are the same across the
+    patch: by them, 96-100 % (seeds 0-2), every part pure. Touches do not change the labels, so
+    a touched part stays one part with its untouched rest. (A distance between label
+    frequencies, tried as well, chains across patch edges through voxels carrying both labels.)
     """
 
     radius_m: float = 0.2
@@ -166,9 +176,9 @@ def select_flood(surface: Surface, point: Any, radius_m: float, classify: Callab
 
 
 def segments(surface: Surface, query_voxels: Callable[[np.ndarray, float | None], MapQuery],
-             class_names: Sequence[str], min_voxels: int = 20, threshold: float | None = None,
-             config: RegionConfig | None = None) -> list[Segment]:
-    """Connected same-argmax-class parts of the surface, largest first.
+             class_names: Sequence[str], labels: np.ndarray, min_voxels: int = 20,
+             threshold: float | None = None) -> list[Segment]:
+    """The parts of the surface, largest first.
 
     ``query_voxels(vox, threshold)``: the map's beliefs of voxels. Surface voxels are
     26-connected neighbours when their coordinates differ by at most one on every axis
@@ -177,8 +187,9 @@ def segments(surface: Surface, query_voxels: Callable[[np.ndarray, float | None]
     :class:`Segment` carries its :class:`Region`, class, size, mean posterior
     probability of its class (``certainty``), mean E[property] and sd, and a contact
     point (the segment voxel nearest its centroid). Segments smaller than
-    ``min_voxels`` are left out. ``config``: also split by colour and normals
-    (:class:`RegionConfig`, :func:`segment_labels`); ``None``: by class only.
+    ``min_voxels`` are left out. ``labels``: (M,) part of each surface voxel, snapshot order
+    (:func:`segment_labels`). A segment's class is the argmax of its voxels' mean posterior
+    class probabilities.
     """
     snap = surface.surface_snapshot()
     vox = snap["vox"]
@@ -187,12 +198,9 @@ def segments(surface: Surface, query_voxels: Callable[[np.ndarray, float | None]
         return []
     q = query_voxels(vox, threshold)
     keys = pack_keys(vox)  # sorted (the snapshot is sorted by key)
-    if config is None:
-        comp = segment_labels(vox, q.argmax)
-    else:
-        comp = segment_labels(vox, q.argmax if config.same_class else None,
-                              surface_colours(surface) if config.colour_tol is not None else None,
-                              surface_normals(surface) if config.normal_tol_deg is not None else None, config)
+    comp = np.asarray(labels, dtype=np.int64).reshape(-1)
+    if comp.shape != (n,):
+        raise ValueError(f"labels must be one part per surface voxel ({n}), got shape {np.shape(labels)}")
     sizes = np.bincount(comp)
     out = []
     vs = surface.config.voxel_size_m
@@ -200,7 +208,7 @@ def segments(surface: Surface, query_voxels: Callable[[np.ndarray, float | None]
         if sizes[cid] < min_voxels:
             break
         sel = np.flatnonzero(comp == cid)
-        cls = int(q.argmax[sel[0]])
+        cls = int(np.argmax(q.class_probs[sel].mean(axis=0)))
         pts = vox[sel] * vs
         centre = pts[np.argmin(np.linalg.norm(pts - pts.mean(axis=0), axis=1))]
         out.append(Segment(
@@ -248,8 +256,22 @@ def select_mask(surface: Surface, mask: Any, frame: Frame) -> Region:
 # ---------------------------------------------------------------------------- regions without ground truth
 
 #: the 13 offsets of a voxel's 26-neighbourhood that come after it in key order (each pair once)
+# an edge row joins across a normal change of at most this (the table's edge turns the TSDF normal
+# by 40-55 degrees; a box's faces meet at 90), and is a part with at least this share of its voxels
+# cut from another part by colour or normals alone (a one- or two-voxel-wide row: all of them; a
+# box's 5 x 8 cm side: about half)
+_EDGE_ROW_COS = math.cos(math.radians(60.0))
+_EDGE_ROW_SHARE = 0.9
+
 _HALF_NEIGHBOURS = tuple((dx, dy, dz) for dx in (-1, 0, 1) for dy in (-1, 0, 1) for dz in (-1, 0, 1)
                          if (dx, dy, dz) > (0, 0, 0))
+
+
+def majority_label(counts: Any) -> np.ndarray:
+    """(M,) int each voxel's most frequent label over the frames, from its (M, C) label counts
+    (-1 for a voxel no frame labelled; a tie goes to the lower class index)."""
+    c = np.asarray(counts, dtype=np.float64)
+    return np.where(c.sum(axis=1) > 0, np.argmax(c, axis=1), -1).astype(np.int64)
 
 
 def segment_labels(vox: np.ndarray, classes: np.ndarray | None = None, colours: np.ndarray | None = None,
@@ -258,9 +280,19 @@ def segment_labels(vox: np.ndarray, classes: np.ndarray | None = None, colours: 
 
     Neighbours (26-connected: coordinates differ by at most one on every axis, found by key
     lookups, no dense grid) are joined when every given criterion holds: the same ``classes``
-    entry; ``colours`` (M, 3, 0-1) within ``config.colour_tol``; ``normals`` (M, 3 unit, NaN =
-    unknown) within ``config.normal_tol_deg`` (a pair with an unknown normal passes). Components
-    by ``scipy.sparse.csgraph.connected_components``.
+    entry (the map uses :func:`majority_label`); ``colours`` (M, 3, 0-1) within
+    ``config.colour_tol``; ``normals`` (M, 3 unit, NaN = unknown) within ``config.normal_tol_deg``
+    (a pair with an unknown normal passes). Components by
+    ``scipy.sparse.csgraph.connected_components``.
+
+    Then the edge rows move to the parts beside them (:func:`_absorb_edge_rows`): a part whose
+    voxels are nearly all cut from other parts by colour or normals alone (same class, normals
+    within 60 degrees) is a row of
+    voxels along an edge. Between two patches the fused colour of a voxel blends both sides, so
+    the colour test cuts it from both; at the table's edge the TSDF normal turns 40-55 degrees
+    towards the side face. Its label and its neighbours still say which part it belongs to. On
+    the demo's maps these rows held 11-20 voxels of each 600-voxel patch (2-3 %), all on the
+    patch's outermost ring.
     """
     from scipy.sparse import coo_matrix
     from scipy.sparse.csgraph import connected_components
@@ -275,25 +307,64 @@ def segment_labels(vox: np.ndarray, classes: np.ndarray | None = None, colours: 
         raise ValueError("segment_labels needs voxels sorted by packed key, without repeats")
     col_tol2 = None if colours is None or cfg.colour_tol is None else float(cfg.colour_tol) ** 2
     cos_tol = None if normals is None or cfg.normal_tol_deg is None else math.cos(math.radians(cfg.normal_tol_deg))
-    rows, cols = [], []
+    rows, cols, soft_a, soft_b = [], [], [], []
     for off in _HALF_NEIGHBOURS:
         nk = pack_keys(vox + off)
         pos = np.minimum(np.searchsorted(keys, nk), n - 1)
         hit = keys[pos] == nk
         if classes is not None:
             hit &= classes[pos] == classes
-        if col_tol2 is not None:
-            hit &= np.sum((colours[pos] - colours) ** 2, axis=1) <= col_tol2
+        close = np.ones(n, dtype=bool)
+        soft = hit.copy()
         if cos_tol is not None:
             dot = np.sum(normals[pos] * normals, axis=1)
-            hit &= ~(dot < cos_tol)  # NaN (an unknown normal) passes
+            close &= ~(dot < cos_tol)  # NaN (an unknown normal) passes
+            soft &= ~(dot < _EDGE_ROW_COS)
+        if col_tol2 is not None:
+            close &= np.sum((colours[pos] - colours) ** 2, axis=1) <= col_tol2
+        soft &= ~close
+        soft_a.append(np.flatnonzero(soft))
+        soft_b.append(pos[soft])
+        hit &= close
         rows.append(np.flatnonzero(hit))
         cols.append(pos[hit])
     r = np.concatenate(rows)
     c = np.concatenate(cols)
     g = coo_matrix((np.ones(r.size, dtype=np.int8), (r, c)), shape=(n, n))
     _, comp = connected_components(g, directed=False)
-    return comp.astype(np.int64)
+    comp = comp.astype(np.int64)
+    return _absorb_edge_rows(comp, np.concatenate(soft_a), np.concatenate(soft_b))
+
+
+def _absorb_edge_rows(comp: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``comp`` with the voxels of edge rows moved to the parts beside them.
+
+    ``(a[i], b[i])``: neighbour pairs of the same class that fail the colour or normal test
+    (normals at most 60 degrees apart). A part is an edge row when at least 90 % of its voxels
+    are in such a pair with another part. Each of its voxels in a pair with a part that is not
+    an edge row moves to the one of those it has the most pairs with (a voxel between two
+    patches goes to its own side: its neighbours there share its label)."""
+    sa, sb = np.concatenate([a, b]), np.concatenate([b, a])
+    cross = comp[sa] != comp[sb]
+    sa, sb = sa[cross], sb[cross]
+    if sa.size == 0:
+        return comp
+    n_parts = int(comp.max()) + 1
+    has = np.zeros(comp.size, dtype=bool)
+    has[sa] = True
+    row = np.bincount(comp, weights=has, minlength=n_parts) >= _EDGE_ROW_SHARE * np.bincount(comp, minlength=n_parts)
+    use = row[comp[sa]] & ~row[comp[sb]]
+    if not np.any(use):
+        return comp
+    va, pb = sa[use], comp[sb[use]]
+    pair, count = np.unique(va * n_parts + pb, return_counts=True)
+    vox_i, part = pair // n_parts, pair % n_parts
+    order = np.lexsort((-count, vox_i))  # per voxel, the part it shares the most pairs with first
+    first = np.ones(order.size, dtype=bool)
+    first[1:] = vox_i[order][1:] != vox_i[order][:-1]
+    out = comp.copy()
+    out[vox_i[order][first]] = part[order][first]
+    return out
 
 
 def surface_colours(surface: Any) -> np.ndarray:

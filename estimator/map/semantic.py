@@ -170,20 +170,21 @@ class SemanticMap(VoxelGrid):
 
     def segments(self, min_voxels: int = 20, threshold: float | None = None,
                  config: select.RegionConfig | None = None) -> list[select.Segment]:
-        """Connected same-argmax-class parts of the surface, largest first
+        """Connected parts of the surface the network saw as one class, largest first
         (:func:`estimator.map.select.segments`); with ``config`` also split where the colour or
-        the surface normal jumps (:class:`~estimator.map.select.RegionConfig`)."""
-        return select.segments(self, self.query_voxels, self.class_names, min_voxels, threshold, config)
+        the surface normal jumps (:class:`~estimator.map.select.RegionConfig`; ``None``: by the
+        labels alone)."""
+        cfg = config if config is not None else select.RegionConfig(colour_tol=None, normal_tol_deg=None)
+        return select.segments(self, self.query_voxels, self.class_names, self.segment_labels(cfg),
+                               min_voxels, threshold)
 
-    def segment_labels(self, config: select.RegionConfig | None = None, argmax: np.ndarray | None = None) -> np.ndarray:
-        """(M,) part label of every surface voxel (snapshot order) by what the map knows: posterior argmax
-        class, fused colour, TSDF normals and connectedness (:func:`estimator.map.select.segment_labels`).
-        ``argmax``: the surface voxels' classes when the caller has them (else queried)."""
+    def segment_labels(self, config: select.RegionConfig | None = None) -> np.ndarray:
+        """(M,) part label of every surface voxel (snapshot order) by what the map knows: the
+        network's labels, fused colour, TSDF normals and connectedness
+        (:func:`estimator.map.select.segment_labels`)."""
         cfg = config or select.RegionConfig()
         vox = self.surface_snapshot()["vox"]
-        cls = None
-        if cfg.same_class:
-            cls = argmax if argmax is not None else self.query_voxels(vox).argmax
+        cls = select.majority_label(self.counts_of_voxels(vox)[0]) if cfg.same_class else None
         return select.segment_labels(vox, cls, self.surface_colours() if cfg.colour_tol is not None else None,
                                      self.surface_normals() if cfg.normal_tol_deg is not None else None, cfg)
 
