@@ -201,3 +201,75 @@ def test_region_flags_switch_criteria_off(world, tmp_path, capsys):
     assert main(["plan", "--map", str(tmp_path / "map"), "--candidates", "4", "--region-colour-tol", "off",
                  "--region-normal-deg", "off", "--show", "2"]) == 0
     assert "candidates valued: 4" in capsys.readouterr().out
+
+
+def _plane(nx=20, ny=10):
+    """Voxels of a flat nx x ny plane at z = 0, sorted by packed key (what segment_labels needs)."""
+    from estimator.map.base import pack_keys
+
+    x, y = np.meshgrid(np.arange(nx), np.arange(ny), indexing="ij")
+    vox = np.stack([x.ravel(), y.ravel(), np.zeros(x.size, dtype=np.int64)], axis=1).astype(np.int64)
+    return vox[np.argsort(pack_keys(vox))]
+
+
+def test_edge_rows_join_the_side_they_are_on():
+    from estimator.map.select import segment_labels
+
+    vox = _plane()
+    x, y = vox[:, 0], vox[:, 1]
+    a, b = np.array([0.8, 0.2, 0.2]), np.array([0.2, 0.2, 0.8])
+    col = np.where((x < 10)[:, None], a, b)
+    # the two columns on the edge blend both colours: 0.42 from each side, over the 0.12 tolerance
+    col[x == 9] = 0.65 * a + 0.35 * b
+    col[x == 10] = 0.35 * a + 0.65 * b
+    normals = np.tile([0.0, 0.0, 1.0], (len(vox), 1))
+    # the plane's last row (y = 9) is a table edge: its normal turned 50 degrees
+    t = np.radians(50.0)
+    normals[y == 9] = [0.0, np.sin(t), np.cos(t)]
+    classes = np.zeros(len(vox), dtype=np.int64)
+    lab = segment_labels(vox, classes, col, normals, RegionConfig())
+    left, right = lab[(x == 0) & (y == 0)][0], lab[(x == 19) & (y == 0)][0]
+    assert left != right
+    np.testing.assert_array_equal(lab[x < 10], left)  # the blended column 9 and the turned edge row included
+    np.testing.assert_array_equal(lab[x >= 10], right)
+    # a row of another label stays out (the network says it is something else)
+    classes2 = classes.copy()
+    classes2[y == 9] = 1
+    lab2 = segment_labels(vox, classes2, col, normals, RegionConfig())
+    assert not np.isin(lab2[y == 9], lab2[y < 9]).any()
+    # a face at 90 degrees (a box's side) is not an edge row: it keeps its own part
+    n3 = normals.copy()
+    n3[y == 9] = [0.0, 1.0, 0.0]
+    lab3 = segment_labels(vox, classes, col, n3, RegionConfig())
+    assert not np.isin(lab3[y == 9], lab3[y < 9]).any()
+
+
+def test_a_patch_vision_cannot_resolve_stays_one_region():
+    """Seed 0's network calls concrete "rock"; the calibrated vision model then gives the rock patch
+    about 50/50 rock / concrete, and the posterior argmax flips from voxel to voxel. The region rule
+    follows the network's labels, so the patch stays one part."""
+    from estimator.map.select import segment_labels, surface_colours, surface_normals
+    from feelit.demo import DemoOptions, _fit_vision_model
+    from mock_hw.scene import Camera, TableScene
+    from mock_hw.segnet import SegNet, SegNetConfig
+
+    table = MaterialTable.builtin("friction")
+    scene = TableScene(table, seed=0)
+    cfg = SegNetConfig(seed=0)
+    net = SegNet(scene, cfg)
+    smap = SemanticMap(table, MapConfig(), vision=_fit_vision_model(table, TableScene, SegNet, cfg, DemoOptions(seed=0)))
+    cam = Camera.default(160, 120)
+    for i, pose in enumerate(scene.views(5)):
+        r = scene.render(pose, cam, view_index=i)
+        smap.integrate(Frame(r.color, r.depth, r.intrinsics, r.pose, net.predict(r)))
+    vox = smap.surface_voxels()
+    rock = scene.truth_at(vox * smap.config.voxel_size_m)["patch_id"] == _patch(scene, "rock")
+
+    def largest_share(labels):
+        return np.bincount(labels[rock]).max() / rock.sum()
+
+    by_labels = smap.segment_labels(RegionConfig())
+    q = smap.query_voxels(vox)
+    by_argmax = segment_labels(vox, q.argmax, surface_colours(smap), surface_normals(smap), RegionConfig())
+    assert largest_share(by_argmax) < 0.9  # what the posterior's argmax made of it
+    assert largest_share(by_labels) > 0.97
