@@ -27,7 +27,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "tests" / "probe"))
 
-from frictiongen import adversarial_cases, generate, sweep_cases  # noqa: E402
+from frictiongen import Case, adversarial_cases, generate, sweep_cases  # noqa: E402
 from probe.friction import QualityFlag, extract_friction  # noqa: E402
 
 
@@ -41,14 +41,15 @@ def _stats(err: np.ndarray, sd: np.ndarray) -> tuple[float, float, float, float,
             float(np.median(s)))
 
 
-def sweep(seeds: int) -> dict[str, object]:
-    print(f"sweep: rows of {seeds} probes (Fn 10 N, 30 mm at 10 mm/s); errors are |estimate - truth|; "
-          "cov1/cov2: fraction within 1/2 reported sd")
+def sweep(seeds: int, rows: list[tuple[str, list[Case]]] | None = None, title: str | None = None) -> dict[str, object]:
+    """The sweep's rows (default: ``sweep_cases(seeds)`` at the default settings) with their statistics."""
+    print(title or f"sweep: rows of {seeds} probes (Fn 10 N, 30 mm at 10 mm/s, 1 s tares); errors are "
+          "|estimate - truth|; cov1/cov2: fraction within 1/2 reported sd")
     print(f"{'mu_s mu_k sensor noise':<22} | {'static: max':>11} {'rms':>7} {'cov1':>5} {'cov2':>5} {'sd':>7} | "
           f"{'kinetic: max':>12} {'rms':>7} {'cov1':>5} {'cov2':>5} {'se':>7} | flagged")
     summary: dict[str, list[float]] = {}
     all_s, all_k = [], []
-    for name, cases in sweep_cases(seeds):
+    for name, cases in (rows if rows is not None else sweep_cases(seeds)):
         es, ss, ek, sk, nflag, why = [], [], [], [], 0, set()
         for c in cases:
             g = generate(c)
@@ -79,6 +80,33 @@ def sweep(seeds: int) -> dict[str, object]:
     for key, (ws, wk) in summary.items():
         print(f"worst over {key:>8} N: static {ws:.4f}, kinetic {wk:.4f}")
     return {"worst": summary, "coverage_static": cs[2:4], "coverage_kinetic": ck[2:4]}
+
+
+#: the issue's goals by noise level (worst of 20): static 0.02 up to 0.5 N, 0.05 at 1.5 N; kinetic 0.01
+GOALS = {0.05: (0.02, 0.01), 0.5: (0.02, 0.01), 1.5: (0.05, 0.01)}
+
+
+def recommended_rows(seeds: int) -> list[tuple[str, list[Case]]]:
+    """The sweep's rows above 0.05 N, each at the drag speed and tare length that
+    :func:`probe.precision.recommend` gives for the row's noise and rate and its goals (the force
+    stays 10 N), chosen without knowing the surface (the default envelope)."""
+    import dataclasses
+
+    from probe.config import ProbeConfig
+    from probe.precision import Goals, recommend
+
+    out = []
+    for name, cases in sweep_cases(seeds):
+        c0 = cases[0]
+        if c0.noise_n < 0.5:
+            continue
+        rate = 500.0 if c0.sensor == "ur" else 1000.0
+        rec = recommend(c0.noise_n, rate, ProbeConfig(), Goals(*GOALS[c0.noise_n]))
+        cfg_v = rec.overrides.get("drag.speed_mm_s", 10.0)
+        cfg_t = rec.overrides.get("tare.duration_s", 1.0)
+        label = f"{name} @{cfg_v:g}mm/s {cfg_t:g}s"
+        out.append((label, [dataclasses.replace(c, speed_mm_s=cfg_v, tare_s=cfg_t) for c in cases]))
+    return out
 
 
 def adversarial(seeds: int) -> dict[str, tuple[int, int]]:
@@ -197,6 +225,9 @@ def main(argv: list[str] | None = None) -> int:
     seeds, adv = (1, 1) if args.quick else (args.seeds, args.adv_seeds)
     t0 = time.perf_counter()
     sweep(seeds)
+    sweep(seeds, recommended_rows(seeds),
+          f"the same rows at the settings probe.precision.recommend gives for their noise, rate and goals "
+          f"(static {GOALS[0.5][0]:g} at 0.5 N, {GOALS[1.5][0]:g} at 1.5 N; kinetic {GOALS[0.5][1]:g}; {seeds} probes a row):")
     adversarial(adv)
     print(f"wall {time.perf_counter() - t0:.1f} s (measured under load: timing only, figures are not timings)")
     return 0

@@ -3,6 +3,10 @@
 ``feelit ft SPEC [--seconds N] [--tare]`` opens any force-torque sensor (no robot), streams for N
 seconds and prints its identity, the measured rate, drops, the noise (sd per axis over the window)
 and the live values (compensated after ``--tare``): the first thing to run after wiring a sensor.
+Then what that noise means for a probe (:mod:`probe.precision`): the worst-case friction errors
+at the probe settings (``--config``, ``--set``; the shipped defaults otherwise), and the drag
+speed and tare length that reach ``--goal-static`` / ``--goal-kinetic``. Keep the sensor still and
+out of contact while it measures: motion counts as noise.
 
 ``feelit arm IP`` reads the arm's identity, modes, remote-control setting and TCP pose through
 the dashboard server and the RTDE receive interface only: no control script is uploaded, so a
@@ -35,6 +39,13 @@ def register(subparsers: Any) -> None:
     p.add_argument("spec", help="can:<interface>:<channel>[@bitrate], serial:<port>[@baud] or ur:<host>")
     p.add_argument("--seconds", type=_positive, default=3.0, help="how long to stream [3]")
     p.add_argument("--tare", action="store_true", help="tare first (at rest, out of contact); show compensated values")
+    p.add_argument("--config", metavar="FILE", help="probe config TOML for the precision estimate [the shipped defaults]")
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="SECTION.KEY=VALUE",
+                   help="override a probe config value (repeatable)")
+    p.add_argument("--goal-static", type=float, default=0.02, metavar="ERR",
+                   help="worst static-coefficient error (of 20 probes) to reach [0.02]")
+    p.add_argument("--goal-kinetic", type=float, default=0.01, metavar="ERR",
+                   help="worst kinetic-coefficient error (of 20 probes) to reach [0.01]")
     p.set_defaults(func=_ft_cmd)
     a = subparsers.add_parser("arm", help="check a UR arm without moving it: identity, modes, remote control, pose",
                               description="Read a UR arm's identity, modes and TCP pose (dashboard + RTDE receive; "
@@ -51,6 +62,16 @@ def _ft_cmd(args: argparse.Namespace) -> int:
     import numpy as np
 
     from drivers import open_ft
+    from probe.config import load_config
+    from probe.precision import Goals
+
+    from .cell import parse_overrides
+
+    try:  # bad input is exit 2, before the sensor is opened
+        goals = Goals(args.goal_static, args.goal_kinetic)
+    except ValueError as e:
+        raise ValueError(f"--goal-{str(e).split()[1]}: {e}") from None
+    cfg = load_config(args.config, parse_overrides(args.overrides))
 
     kw: dict[str, Any] = {}
     if args.spec.startswith("can:slcan:"):
@@ -93,10 +114,37 @@ def _ft_cmd(args: argparse.Namespace) -> int:
         print(f"noise (sd over the window): fx fy fz {sd[0]:.3f} {sd[1]:.3f} {sd[2]:.3f} N, "
               f"tx ty tz {sd[3]:.4f} {sd[4]:.4f} {sd[5]:.4f} Nm")
         print(f"mean (raw): {_fmt6(w.mean(axis=0))}")
+        print(precision_report(float(np.max(sd[:3])), rate, cfg, goals))  # the noisiest force axis
     else:
         print("no samples in the window: is the sensor streaming?", file=sys.stderr)
         return 3
     return 0
+
+
+def precision_report(noise_n: float, rate_hz: float, cfg: Any, goals: Any) -> str:
+    """Two lines: the worst-case errors a probe with ``cfg`` gets from this noise (N, per force
+    axis) and rate, and the settings that reach ``goals`` (:func:`probe.precision.recommend`)."""
+    from probe.precision import Envelope, predict, recommend
+
+    if not noise_n > 0 or not rate_hz > 0:
+        return "precision: no noise measured (a constant signal): nothing to estimate"
+    env = Envelope()
+    p = predict(noise_n, rate_hz, cfg, env)
+    lines = [f"precision of a probe at {cfg.load.target_force_n:g} N, {cfg.drag.speed_mm_s:g} mm/s, "
+             f"{cfg.tare.duration_s:g} s tares with this noise ({noise_n:.3f} N at {rate_hz:.0f} Hz), worst of "
+             f"20 probes for mu_s {env.mu_static_min:g}-{env.mu_static_max:g} and a tip up to "
+             f"{env.tip_stiffness_max_n_m:g} N/m: static +-{p.static_worst:.4f}, kinetic +-{p.kinetic_worst:.4f}"]
+    if p.meets(goals):
+        lines.append(f"goals (static {goals.static:g}, kinetic {goals.kinetic:g}) met at these settings")
+        return "\n".join(lines)
+    r = recommend(noise_n, rate_hz, cfg, goals, env)
+    q = r.prediction
+    what = "reach" if r.met else "come closest to"
+    lines.append(f"settings that {what} the goals (static {goals.static:g}, kinetic {goals.kinetic:g}): "
+                 f"{r.set_flags()} (static +-{q.static_worst:.4f}, kinetic +-{q.kinetic_worst:.4f}; tares and drag "
+                 f"{q.seconds:.0f} s a probe instead of {p.seconds:.0f} s)"
+                 + ("" if r.met else "; a higher load.target_force_n helps both, if the surface allows it"))
+    return "\n".join(lines)
 
 
 def _arm_cmd(args: argparse.Namespace) -> int:

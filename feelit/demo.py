@@ -312,7 +312,8 @@ def run_demo(opts: DemoOptions, out: TextIO | None = None) -> dict[str, Any]:
                             continue
                         n_planned += 1
                         print(f"plan {tgt.region_id}: expected wrong decisions {cand.err_now:.1f} -> {cand.err_after:.1f} "
-                              f"voxels (gain {cand.gain:.1f}) at {[round(v, 3) for v in tgt.point_m]} on "
+                              f"voxels, class information {cand.class_gain:.0f} voxel-nats (gain {cand.gain:.1f}) at "
+                              f"{[round(v, 3) for v in tgt.point_m]} on "
                               f"{cand.class_name}; updates {describe_region(cand.region, tgt.point_m)}", file=out)
                     elif at_targets:
                         tgt = at_targets.pop(0)

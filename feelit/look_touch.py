@@ -243,7 +243,8 @@ def look_touch_cmd(args: argparse.Namespace) -> int:
                         print("planner: no valid candidate left")
                         break
                     print(f"plan {tgt.region_id}: expected wrong decisions {cand.err_now:.1f} -> "
-                          f"{cand.err_after:.1f} voxels (gain {cand.gain:.1f}) at "
+                          f"{cand.err_after:.1f} voxels, class information {cand.class_gain:.0f} voxel-nats "
+                          f"(gain {cand.gain:.1f}) at "
                           f"{[round(v, 3) for v in tgt.point_m]} on {cand.class_name}; updates "
                           f"{describe_region(cand.region, tgt.point_m)}")
                 else:

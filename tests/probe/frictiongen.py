@@ -67,6 +67,10 @@ class Case:
     bias_scale: float = 1.0  #: 1: bias +-4 N, drift <= 0.03 N/s
     jitter: bool = True  #: host-stamp jitter (False: a constant 0.5 ms latency)
     gravity_sign: float = 1.0  #: -1: the raw wrench holds the tool's weight with the wrong sign (a convention error)
+    #: the probe's settings (the defaults are ProbeConfig's): target normal force, drag speed, each tare's length
+    fn_n: float = FN_N
+    speed_mm_s: float = SPEED_M_S * 1e3
+    tare_s: float = 1.0
 
     @property
     def label(self) -> str:
@@ -122,11 +126,13 @@ def generate(case: Case) -> Generated:
     # every draw is made whatever the case overrides, so that an override changes only its own effect
     slope = case.slope_deg if case.slope_deg is not None else (10.0 if case.seed % 2 else 0.0)
     # log-uniform 300..3000 N/m, but stiff enough that the breakaway comes within 20 mm (10 mm of sliding left)
-    kt_lo = max(300.0, case.mu_s * FN_N / 0.020)
+    fn_target = float(case.fn_n)
+    v_drag = case.speed_mm_s * 1e-3
+    kt_lo = max(300.0, case.mu_s * FN_N / 0.020)  # the tip's range does not depend on the probe's settings
     kt = float(math.exp(u(math.log(kt_lo), math.log(3000.0))))
     kt = case.kt_n_m if case.kt_n_m is not None else kt
     if case.slip_at_mm is not None:
-        kt = case.mu_s * FN_N / (case.slip_at_mm * 1e-3)
+        kt = case.mu_s * fn_target / (case.slip_at_mm * 1e-3)
     fa, ff, rip = u(0.01, 0.05), u(1.0, 10.0), u(0.0, 0.04)
     fa = case.fn_fluct if case.fn_fluct is not None else fa
     ff = case.fn_fluct_hz if case.fn_fluct_hz is not None else ff
@@ -142,15 +148,15 @@ def generate(case: Case) -> Generated:
     fs = 500.0 if ur else 1000.0
 
     # ------------------------------------------------------------------ timeline (true seconds)
-    t_tare0 = (0.05, 1.05)
-    t_load = 1.3  # contact at 1.3 s, Fn ramps over 0.3 s
-    t_d0 = 1.9
-    drag_T = drag_duration_s(case.reverse_at_mm * 2e-3 if case.reverse_at_mm else DRAG_M) + (
+    t_tare0 = (0.05, 0.05 + case.tare_s)
+    t_load = t_tare0[1] + 0.25  # contact 0.25 s after the tare, Fn ramps over 0.3 s
+    t_d0 = t_load + 0.6
+    drag_T = drag_duration_s(case.reverse_at_mm * 2e-3 if case.reverse_at_mm else DRAG_M, v_drag) + (
         0.05 if case.reverse_at_mm else 0.0)
     t_d1 = t_d0 + drag_T
     t_unload = t_d1 + 0.2
     t_off = t_unload + 0.2
-    t_tare1 = (t_off + 0.8, t_off + 1.8)
+    t_tare1 = (t_off + 0.8, t_off + 0.8 + case.tare_s)
     T = t_tare1[1] + 0.05
     t = np.arange(0.0, T, 1e-3)  # physics on the 1 kHz sample grid
     n = len(t)
@@ -174,7 +180,7 @@ def generate(case: Case) -> Generated:
     sensor_rv = (Rotation.from_euler("z", u(0, 360), degrees=True) *
                  Rotation.from_euler("x", u(0, 5), degrees=True)).as_rotvec()
 
-    s = _drag_profile(t, t_d0, DRAG_M, SPEED_M_S, 0.5,
+    s = _drag_profile(t, t_d0, DRAG_M, v_drag, 0.5,
                       case.reverse_at_mm * 1e-3 if case.reverse_at_mm is not None else None)
     p0 = np.array(target.point_m)
     lateral = 5e-5 * np.sin(2 * np.pi * 0.8 * t + ph[2]) * (s > 0)
@@ -183,7 +189,7 @@ def generate(case: Case) -> Generated:
     # ------------------------------------------------------------------ normal force
     env = np.clip((t - t_load) / 0.3, 0, 1) * np.clip((t_off - t) / 0.2, 0, 1)
     fluct = 1 + fa * np.sin(2 * np.pi * ff * t + ph[3]) + fa / 3 * np.sin(2 * np.pi * 2.7 * ff * t + ph[2])
-    fn = FN_N * env * fluct
+    fn = fn_target * env * fluct
     if case.contact_loss_mm is not None:
         a0, L = (v * 1e-3 for v in case.contact_loss_mm)
         edge = 3e-4
@@ -282,6 +288,7 @@ def generate(case: Case) -> Generated:
     over = {"tool.mass_kg": mass, "tool.cog_m": list(cog), "tool.sensor_rotvec_rad": list(sensor_rv)}
     if ur:
         over = {"tool.sensor_frame": "base", "tool.mass_kg": mass}
+    over.update({"load.target_force_n": fn_target, "drag.speed_mm_s": case.speed_mm_s, "tare.duration_s": case.tare_s})
     cfg = ProbeConfig().with_overrides(over)
     return Generated(data, cfg, target, case, kt, fa, ff, slope, slip_travel, slip_fn)
 

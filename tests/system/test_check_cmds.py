@@ -27,6 +27,26 @@ def test_ft_reports_identity_rate_noise_and_compensated_values(capsys):
     assert comp and all(abs(float(x)) <= 0.011 for ln in comp for x in ln.split()[1:])
     mean = [float(x) for x in out.split("mean (raw):")[1].split()[:3]]
     assert mean == [1.0, -2.0, -5.0]
+    assert "precision: no noise measured" in out
+
+
+def test_ft_says_what_the_noise_means_for_a_probe_and_which_settings_reach_the_goals(capsys):
+    import numpy as np
+
+    rng = np.random.default_rng(3)
+    # 0.3 N of noise on every force axis at 100 Hz: the default probe misses 0.02 (static), slower reaches it
+    with MockFT300(lambda: (*(rng.normal(0.0, 0.3, 3) + [0.0, 0.0, -5.0]), 0.0, 0.0, 0.0), rate_hz=100.0) as mock:
+        rc = main(["ft", f"serial:{mock.path}", "--seconds", "1.5"])
+    out = capsys.readouterr().out
+    assert rc == 0, out
+    line = next(ln for ln in out.splitlines() if ln.startswith("precision of a probe at 10 N, 10 mm/s"))
+    static = float(line.split("static +-")[1].split(",")[0])
+    assert static > 0.02
+    rec = next(ln for ln in out.splitlines() if ln.startswith("settings that"))
+    assert "--set drag.speed_mm_s=" in rec
+    with MockFT300(lambda: (0.0, 0.0, -5.0, 0.0, 0.0, 0.0), rate_hz=100.0) as mock:
+        assert main(["ft", f"serial:{mock.path}", "--goal-static", "0"]) == 2
+    assert "--goal-static" in capsys.readouterr().err
 
 
 def test_ft_on_a_missing_port_is_a_device_error(capsys):
