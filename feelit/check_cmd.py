@@ -5,7 +5,8 @@ seconds and prints its identity, the measured rate, drops, the noise (sd per axi
 and the live values (compensated after ``--tare``): the first thing to run after wiring a sensor.
 Then what that noise means for a probe (:mod:`probe.precision`): the worst-case friction errors
 at the probe settings (``--config``, ``--set``; the shipped defaults otherwise), and the drag
-speed and tare length that reach ``--goal-static`` / ``--goal-kinetic``. Keep the sensor still and
+speed and tare length that reach ``--goal-static`` / ``--goal-kinetic`` (for a tip up to
+``--tip-stiffness``). Keep the sensor still and
 out of contact while it measures: motion counts as noise.
 
 ``feelit arm IP`` reads the arm's identity, modes, remote-control setting and TCP pose through
@@ -46,6 +47,8 @@ def register(subparsers: Any) -> None:
                    help="worst static-coefficient error (of 20 probes) to reach [0.02]")
     p.add_argument("--goal-kinetic", type=float, default=0.01, metavar="ERR",
                    help="worst kinetic-coefficient error (of 20 probes) to reach [0.01]")
+    p.add_argument("--tip-stiffness", type=float, default=3000.0, metavar="N_PER_M",
+                   help="the probe tip's tangential stiffness, at most (a stiffer tip has a shorter stick ramp) [3000]")
     p.set_defaults(func=_ft_cmd)
     a = subparsers.add_parser("arm", help="check a UR arm without moving it: identity, modes, remote control, pose",
                               description="Read a UR arm's identity, modes and TCP pose (dashboard + RTDE receive; "
@@ -63,7 +66,7 @@ def _ft_cmd(args: argparse.Namespace) -> int:
 
     from drivers import open_ft
     from probe.config import load_config
-    from probe.precision import Goals
+    from probe.precision import Envelope, Goals
 
     from .cell import parse_overrides
 
@@ -71,6 +74,9 @@ def _ft_cmd(args: argparse.Namespace) -> int:
         goals = Goals(args.goal_static, args.goal_kinetic)
     except ValueError as e:
         raise ValueError(f"--goal-{str(e).split()[1]}: {e}") from None
+    if not (math.isfinite(args.tip_stiffness) and args.tip_stiffness > 0):
+        raise ValueError(f"--tip-stiffness must be a positive stiffness (N/m), got {args.tip_stiffness!r}")
+    envelope = Envelope(tip_stiffness_max_n_m=args.tip_stiffness)
     cfg = load_config(args.config, parse_overrides(args.overrides))
 
     kw: dict[str, Any] = {}
@@ -114,21 +120,22 @@ def _ft_cmd(args: argparse.Namespace) -> int:
         print(f"noise (sd over the window): fx fy fz {sd[0]:.3f} {sd[1]:.3f} {sd[2]:.3f} N, "
               f"tx ty tz {sd[3]:.4f} {sd[4]:.4f} {sd[5]:.4f} Nm")
         print(f"mean (raw): {_fmt6(w.mean(axis=0))}")
-        print(precision_report(float(np.max(sd[:3])), rate, cfg, goals))  # the noisiest force axis
+        print(precision_report(float(np.max(sd[:3])), rate, cfg, goals, envelope))  # the noisiest force axis
     else:
         print("no samples in the window: is the sensor streaming?", file=sys.stderr)
         return 3
     return 0
 
 
-def precision_report(noise_n: float, rate_hz: float, cfg: Any, goals: Any) -> str:
+def precision_report(noise_n: float, rate_hz: float, cfg: Any, goals: Any, env: Any = None) -> str:
     """Two lines: the worst-case errors a probe with ``cfg`` gets from this noise (N, per force
-    axis) and rate, and the settings that reach ``goals`` (:func:`probe.precision.recommend`)."""
+    axis) and rate, and the settings that reach ``goals`` (:func:`probe.precision.recommend`), for
+    the surfaces and tips of ``env`` (default :class:`~probe.precision.Envelope`)."""
     from probe.precision import Envelope, predict, recommend
 
     if not noise_n > 0 or not rate_hz > 0:
         return "precision: no noise measured (a constant signal): nothing to estimate"
-    env = Envelope()
+    env = env or Envelope()
     p = predict(noise_n, rate_hz, cfg, env)
     lines = [f"precision of a probe at {cfg.load.target_force_n:g} N, {cfg.drag.speed_mm_s:g} mm/s, "
              f"{cfg.tare.duration_s:g} s tares with this noise ({noise_n:.3f} N at {rate_hz:.0f} Hz), worst of "

@@ -46,7 +46,9 @@ def test_ft_says_what_the_noise_means_for_a_probe_and_which_settings_reach_the_g
     assert "--set drag.speed_mm_s=" in rec
     with MockFT300(lambda: (0.0, 0.0, -5.0, 0.0, 0.0, 0.0), rate_hz=100.0) as mock:
         assert main(["ft", f"serial:{mock.path}", "--goal-static", "0"]) == 2
-    assert "--goal-static" in capsys.readouterr().err
+        assert "--goal-static" in capsys.readouterr().err
+        assert main(["ft", f"serial:{mock.path}", "--tip-stiffness", "-5"]) == 2
+        assert "--tip-stiffness" in capsys.readouterr().err
 
 
 def test_ft_on_a_missing_port_is_a_device_error(capsys):
