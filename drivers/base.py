@@ -416,10 +416,10 @@ class ForceTorqueSensor(_StreamDevice[WrenchSample]):
                     self._set_stale(True)
         except BaseException as e:  # surfaced through .error, wait_for_sample and tare
             self._error = e
-            log.error("%s reader stopped: %s", type(self).__name__, e)
-            self._set_stale(True)
+            self._set_stale(True)  # before the log line, which can take long on a loaded host
             with self._cv:
                 self._cv.notify_all()
+            log.error("%s reader stopped: %s", type(self).__name__, e)
 
 
 class ForceModeType:

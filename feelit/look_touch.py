@@ -47,6 +47,7 @@ def look_touch_cmd(args: argparse.Namespace) -> int:
     """The handler of ``feelit probe --look`` / ``--auto K`` (see the module docstring)."""
     from estimator import MaterialTable
     from estimator.map import MapConfig, SemanticMap
+    from estimator.map.plan import PlanConfig
     from estimator.map.select import describe_region
     from logs import SessionLog
     from perception.calib_file import read_calibration
@@ -175,6 +176,7 @@ def look_touch_cmd(args: argparse.Namespace) -> int:
         "material_table": table_metadata(table),
         "map_config": {"json": json.dumps(dataclasses.asdict(smap.config))},
         "region_config": {"json": json.dumps(dataclasses.asdict(rc))},
+        "plan_config": {"class_weight": repr(PlanConfig().class_weight)},
     }
     if world is not None:
         meta["mock_scene"] = world.metadata() if not args.look else {**world.metadata(), "cell": json.dumps(record)}

@@ -36,12 +36,15 @@ def target_validator(cfg: ProbeConfig) -> Any:
     return valid
 
 
-def plan_next(smap: Any, cfg: ProbeConfig, threshold: float, region: Any, index: int) -> tuple[Any, Any]:
+def plan_next(smap: Any, cfg: ProbeConfig, threshold: float, region: Any, index: int,
+              class_weight: float | None = None) -> tuple[Any, Any]:
     """The planner's best touch on ``smap`` now: ``(Target named plan<index>, estimator.map.plan.Candidate)``,
-    or ``(None, None)`` when no candidate is valid."""
+    or ``(None, None)`` when no candidate is valid. ``class_weight``: the planner's weight of class
+    information (None: :class:`~estimator.map.plan.PlanConfig`'s default)."""
     from estimator.map.plan import plan_touches
 
-    plan = plan_touches(smap, threshold, region=region, config=plan_config(cfg), valid=target_validator(cfg))
+    kw = {} if class_weight is None else {"class_weight": float(class_weight)}
+    plan = plan_touches(smap, threshold, region=region, config=plan_config(cfg, **kw), valid=target_validator(cfg))
     if not plan.candidates:
         return None, None
     best = plan.candidates[0]

@@ -200,7 +200,8 @@ def plan_touches(smap: Any, threshold: float, *, region: RegionConfig | None = N
     # what a touch can at most remove from a voxel: its decision error, plus its weighted class entropy
     gain_v = err_v + pc.class_weight * class_entropy(uq.class_probs)[inv] if pc.class_weight > 0 else err_v
     normals = surface_normals(smap)
-    labels = segment_labels(vox, majority_label(counts) if rc.same_class else None,
+    classes = (argmax if rc.class_from == "argmax" else majority_label(counts)) if rc.same_class else None
+    labels = segment_labels(vox, classes,
                             surface_colours(smap) if rc.colour_tol is not None else None,
                             normals if rc.normal_tol_deg is not None else None, rc)
     rejected = {"small segment": 0, "segment edge": 0, "tilted": 0, "drag leaves the segment": 0, "not valid": 0}

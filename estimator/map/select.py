@@ -70,6 +70,12 @@ class RegionConfig:
     normal_tol_deg: float | None = 20.0
     same_class: bool = True
     min_voxels: int = 20
+    #: what "the same class" compares: "labels" (the network's most frequent label) or "argmax"
+    #: (the posterior's argmax class: the rule of sessions logged before 2026-12-18, kept so that
+    #: ``feelit replay`` recomputes them as they ran)
+    class_from: str = "labels"
+    #: move edge rows to the part beside them (:func:`segment_labels`; False: the rule before 2026-12-18)
+    edge_rows: bool = True
 
     def __post_init__(self) -> None:
         check_radius(self.radius_m)
@@ -80,6 +86,8 @@ class RegionConfig:
             raise ValueError(f"region normal_tol_deg must be in (0, 180] or None, got {self.normal_tol_deg!r}")
         if isinstance(self.min_voxels, bool) or int(self.min_voxels) != self.min_voxels or self.min_voxels < 1:
             raise ValueError(f"region min_voxels must be a positive integer, got {self.min_voxels!r}")
+        if self.class_from not in ("labels", "argmax"):
+            raise ValueError(f"region class_from must be 'labels' or 'argmax', got {self.class_from!r}")
 
 
 @dataclass(frozen=True)
@@ -333,6 +341,8 @@ def segment_labels(vox: np.ndarray, classes: np.ndarray | None = None, colours: 
     g = coo_matrix((np.ones(r.size, dtype=np.int8), (r, c)), shape=(n, n))
     _, comp = connected_components(g, directed=False)
     comp = comp.astype(np.int64)
+    if not cfg.edge_rows:
+        return comp
     return _absorb_edge_rows(comp, np.concatenate(soft_a), np.concatenate(soft_b))
 
 

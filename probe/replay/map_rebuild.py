@@ -17,7 +17,13 @@ SHA-256 of both). Replay integrates the same frames in the same order into a new
   touched-voxel cloud it gives (coordinates, label counts, beliefs) must equal the logged
   ``/map/touched_voxels`` byte for byte;
 * each plan (``--auto`` sessions): before touch ``k``, :func:`probe.plan.plan_next` on the
-  rebuilt map (the logged probe config and threshold) must choose the logged target point.
+  rebuilt map (the logged probe config, threshold and ``plan_config`` class weight) must choose
+  the logged target point.
+
+Sessions logged before 2026-12-18 have no ``plan_config`` and a ``region_config`` without
+``class_from`` / ``edge_rows``: they ran with the posterior-argmax region rule, no edge rows and
+a planner that valued the decision alone, and are recomputed so (``_LEGACY_REGION``,
+``_LEGACY_CLASS_WEIGHT``).
 
 The integration runs open3d's TSDF on the CPU; measured: the rebuild is bit-identical to the
 live map (see docs/readme/look.md), so every comparison here is exact.
@@ -40,6 +46,11 @@ __all__ = ["RECOMPUTER", "recompute_map_rebuild", "rebuild_map", "map_summary", 
            "LOOK_FRAME_PREFIX", "MAP_SUMMARY"]
 
 log = logging.getLogger(__name__)
+
+#: the region rule and the planner's class weight of sessions logged before 2026-12-18 (their
+#: ``region_config`` lacks these keys, and they have no ``plan_config``)
+_LEGACY_REGION = {"class_from": "argmax", "edge_rows": False}
+_LEGACY_CLASS_WEIGHT = 0.0
 
 #: metadata record per integrated frame (written by ``feelit probe --look``)
 LOOK_FRAME_PREFIX = "feelit.look.frame."
@@ -149,7 +160,9 @@ def recompute_map_rebuild(reader: Any, overrides: Mapping[str, str]) -> list[Com
                               else "differs: " + _counts_diff(logged, again)))
     session = meta.get("session", {})
     threshold = float(session.get("threshold", "0.25"))
-    rc = RegionConfig(**json.loads(meta["region_config"]["json"])) if "region_config" in meta else None
+    rc = RegionConfig(**{**_LEGACY_REGION, **json.loads(meta["region_config"]["json"])}) \
+        if "region_config" in meta else None
+    class_weight = float(meta.get("plan_config", {}).get("class_weight", _LEGACY_CLASS_WEIGHT))
     tracker = RegionTracker(table, threshold=threshold, smap=smap, region=rc)
     result = meta.get("feelit.session_result", {})
     targets = json.loads(result.get("targets", "[]"))
@@ -159,7 +172,7 @@ def recompute_map_rebuild(reader: Any, overrides: Mapping[str, str]) -> list[Com
     done = 0
     for k, tgt in enumerate(targets):
         if auto and cfg is not None:
-            new, _ = plan_next(smap, cfg, threshold, rc, k)
+            new, _ = plan_next(smap, cfg, threshold, rc, k, class_weight)
             got = None if new is None else [float(v) for v in new.point_m]
             want = [float(v) for v in tgt["point_m"]]
             out.append(Comparison(f"plan {k}", str([round(v, 4) for v in want]),

@@ -102,7 +102,9 @@ def test_disconnect_is_connection_lost_and_reconnect_policy(rig):
     mock.faults.disconnect()
     assert wait_until(lambda: ft.error is not None, 2.0)
     assert isinstance(ft.error, ConnectionLost) and mock.path in str(ft.error)
-    assert stale.is_set()
+    # the reader marks the stream stale right after it publishes the error: another thread may look
+    # in between (it did once with both cores busy), so wait for it
+    assert stale.wait(1.0)
     with pytest.raises(ConnectionLost):
         ft.wait_for_sample(after_seq=s.seq, timeout_s=0.5)
     # policy: no automatic reconnect; stop() + start() reopens, which fails clearly while the port is gone

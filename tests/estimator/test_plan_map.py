@@ -273,3 +273,23 @@ def test_a_patch_vision_cannot_resolve_stays_one_region():
     by_argmax = segment_labels(vox, q.argmax, surface_colours(smap), surface_normals(smap), RegionConfig())
     assert largest_share(by_argmax) < 0.9  # what the posterior's argmax made of it
     assert largest_share(by_labels) > 0.97
+
+
+def test_the_rule_of_older_sessions_is_kept_for_their_replay(world):
+    """Sessions logged before the labels rule replay with theirs (probe.replay.map_rebuild's legacy
+    defaults): class from the posterior argmax and no edge rows. On this map the two rules differ."""
+    from probe.replay.map_rebuild import _LEGACY_REGION
+
+    _, _, smap = world
+    old = smap.segment_labels(RegionConfig(**_LEGACY_REGION))
+    new = smap.segment_labels(RegionConfig())
+    assert not np.array_equal(old, new)
+    # the legacy rule is the bare class / colour / normal graph over the posterior's argmax
+    from estimator.map.select import segment_labels, surface_colours, surface_normals
+
+    vox = smap.surface_voxels()
+    again = segment_labels(vox, smap.query_voxels(vox).argmax, surface_colours(smap), surface_normals(smap),
+                           RegionConfig(edge_rows=False))
+    np.testing.assert_array_equal(old, again)
+    with pytest.raises(ValueError, match="class_from"):
+        RegionConfig(class_from="posterior")

@@ -17,7 +17,12 @@ def test_quick_mode_prints_the_table(capsys):
     assert bench_friction.main(["--quick"]) == 0
     out = capsys.readouterr().out
     rows = [ln for ln in out.splitlines() if ln[:4] in {f"{ms:.2f}" for ms, _ in PAIRS}]
-    assert len(rows) == len(PAIRS) * 4  # three noise levels on the flange sensor + the UR sensor
+    # the sweep at the defaults (three noise levels on the flange sensor + the UR sensor), then the
+    # rows above 0.05 N again at the settings probe.precision recommends for them
+    default = [ln for ln in rows if "@" not in ln.split("|")[0]]
+    again = [ln for ln in rows if "@" in ln.split("|")[0]]
+    assert len(default) == len(PAIRS) * 4 and len(again) == len(PAIRS) * 3
+    assert all("mm/s" in ln for ln in again)
     assert all("nan" not in ln.split("|")[2] for ln in rows)  # every row has kinetic figures
     for name, _, _ in adversarial_cases(1):
         assert name in out
