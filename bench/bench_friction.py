@@ -89,7 +89,8 @@ GOALS = {0.05: (0.02, 0.01), 0.5: (0.02, 0.01), 1.5: (0.05, 0.01)}
 def recommended_rows(seeds: int) -> list[tuple[str, list[Case]]]:
     """The sweep's rows above 0.05 N, each at the drag speed and tare length that
     :func:`probe.precision.recommend` gives for the row's noise and rate and its goals (the force
-    stays 10 N), chosen without knowing the surface (the default envelope)."""
+    stays 10 N), chosen without knowing the surface (the default envelope). Where the model
+    predicts that no setting meets the goals, the closest one (labelled so)."""
     import dataclasses
 
     from probe.config import ProbeConfig
@@ -100,11 +101,11 @@ def recommended_rows(seeds: int) -> list[tuple[str, list[Case]]]:
         c0 = cases[0]
         if c0.noise_n < 0.5:
             continue
-        rate = 500.0 if c0.sensor == "ur" else 1000.0
-        rec = recommend(c0.noise_n, rate, ProbeConfig(), Goals(*GOALS[c0.noise_n]))
+        rec = recommend(c0.noise_n, c0.rate_hz, ProbeConfig(), Goals(*GOALS[c0.noise_n]))
         cfg_v = rec.overrides.get("drag.speed_mm_s", 10.0)
         cfg_t = rec.overrides.get("tare.duration_s", 1.0)
-        label = f"{name} @{cfg_v:g}mm/s {cfg_t:g}s"
+        # "closest": the model predicts no setting of its grid meets the goals (the nearest one is run)
+        label = f"{name} @{cfg_v:g}mm/s {cfg_t:g}s{'' if rec.met else ' closest'}"
         out.append((label, [dataclasses.replace(c, speed_mm_s=cfg_v, tare_s=cfg_t) for c in cases]))
     return out
 

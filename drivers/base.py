@@ -390,13 +390,16 @@ class ForceTorqueSensor(_StreamDevice[WrenchSample]):
         with self._cv:
             self._cv.notify_all()
 
-    def _set_stale(self, stale: bool) -> None:
+    def _set_stale(self, stale: bool, warn: bool = True) -> None:
+        """Mark the stream stale (or fresh again) and run the stale callbacks; ``warn``: log the
+        "no sample" warning (not when a reader error is the cause: that has its own line)."""
         if stale == self._stale:
             return
         self._stale = stale
         if stale:
             self._n_stale += 1
-            log.warning("%s: no sample for more than %.0f ms", type(self).__name__, self.stale_after_s * 1e3)
+            if warn:
+                log.warning("%s: no sample for more than %.0f ms", type(self).__name__, self.stale_after_s * 1e3)
         for cb in list(self._stale_callbacks):
             try:
                 cb(stale)
@@ -415,8 +418,10 @@ class ForceTorqueSensor(_StreamDevice[WrenchSample]):
                 elif self._latest is not None and self.age() > self.stale_after_s:
                     self._set_stale(True)
         except BaseException as e:  # surfaced through .error, wait_for_sample and tare
+            # the error first (the monitor reads .error before staleness, so it names the cause), then
+            # the stale flag and its callbacks, then the log line, which can take long on a loaded host
             self._error = e
-            self._set_stale(True)  # before the log line, which can take long on a loaded host
+            self._set_stale(True, warn=False)
             with self._cv:
                 self._cv.notify_all()
             log.error("%s reader stopped: %s", type(self).__name__, e)

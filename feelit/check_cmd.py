@@ -43,10 +43,12 @@ def register(subparsers: Any) -> None:
     p.add_argument("--config", metavar="FILE", help="probe config TOML for the precision estimate [the shipped defaults]")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="SECTION.KEY=VALUE",
                    help="override a probe config value (repeatable)")
-    p.add_argument("--goal-static", type=float, default=0.02, metavar="ERR",
-                   help="worst static-coefficient error (of 20 probes) to reach [0.02]")
-    p.add_argument("--goal-kinetic", type=float, default=0.01, metavar="ERR",
-                   help="worst kinetic-coefficient error (of 20 probes) to reach [0.01]")
+    from probe.precision import Goals
+
+    p.add_argument("--goal-static", type=float, default=Goals().static, metavar="ERR",
+                   help=f"worst static-coefficient error (of 20 probes) to reach [{Goals().static:g}]")
+    p.add_argument("--goal-kinetic", type=float, default=Goals().kinetic, metavar="ERR",
+                   help=f"worst kinetic-coefficient error (of 20 probes) to reach [{Goals().kinetic:g}]")
     p.add_argument("--tip-stiffness", type=float, default=3000.0, metavar="N_PER_M",
                    help="the probe tip's tangential stiffness, at most (a stiffer tip has a shorter stick ramp) [3000]")
     p.set_defaults(func=_ft_cmd)
@@ -70,10 +72,11 @@ def _ft_cmd(args: argparse.Namespace) -> int:
 
     from .cell import parse_overrides
 
-    try:  # bad input is exit 2, before the sensor is opened
-        goals = Goals(args.goal_static, args.goal_kinetic)
-    except ValueError as e:
-        raise ValueError(f"--goal-{str(e).split()[1]}: {e}") from None
+    # bad input is exit 2, before the sensor is opened
+    for flag, v in (("--goal-static", args.goal_static), ("--goal-kinetic", args.goal_kinetic)):
+        if not (math.isfinite(v) and v > 0):
+            raise ValueError(f"{flag} must be a positive coefficient error, got {v!r}")
+    goals = Goals(args.goal_static, args.goal_kinetic)
     if not (math.isfinite(args.tip_stiffness) and args.tip_stiffness > 0):
         raise ValueError(f"--tip-stiffness must be a positive stiffness (N/m), got {args.tip_stiffness!r}")
     envelope = Envelope(tip_stiffness_max_n_m=args.tip_stiffness)

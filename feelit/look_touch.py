@@ -47,7 +47,6 @@ def look_touch_cmd(args: argparse.Namespace) -> int:
     """The handler of ``feelit probe --look`` / ``--auto K`` (see the module docstring)."""
     from estimator import MaterialTable
     from estimator.map import MapConfig, SemanticMap
-    from estimator.map.plan import PlanConfig
     from estimator.map.select import describe_region
     from logs import SessionLog
     from perception.calib_file import read_calibration
@@ -59,7 +58,7 @@ def look_touch_cmd(args: argparse.Namespace) -> int:
     from probe.signals import StopSignal, stop_signals
     from probe.targets import check_targets, load_targets, parse_at
 
-    from probe.plan import plan_next
+    from probe.plan import plan_config, plan_next
     from probe.replay.map_rebuild import LOOK_FRAME_PREFIX, MAP_SUMMARY, frame_metadata, map_summary
     from .look import _segmenter, open_any_camera
     from .look_session import (LabelsOnly, confirm, demo_scene, format_views, mock_camera_on, run_look, save_map,
@@ -176,7 +175,7 @@ def look_touch_cmd(args: argparse.Namespace) -> int:
         "material_table": table_metadata(table),
         "map_config": {"json": json.dumps(dataclasses.asdict(smap.config))},
         "region_config": {"json": json.dumps(dataclasses.asdict(rc))},
-        "plan_config": {"class_weight": repr(PlanConfig().class_weight)},
+        "plan_config": {"class_weight": repr(plan_config(cfg).class_weight)},  # what plan_next uses
     }
     if world is not None:
         meta["mock_scene"] = world.metadata() if not args.look else {**world.metadata(), "cell": json.dumps(record)}

@@ -62,7 +62,8 @@ def format_candidates(plan: Any, n: int, table_symbol: str = "mu") -> str:
              f"{'target point (m)':<26} region"]
     for i, c in enumerate(plan.candidates[:n]):
         pt = "[" + ", ".join(f"{v:.3f}" for v in c.point_m) + "]"
-        lines.append(f"{i:<5}{c.gain:7.1f}{c.err_now:8.1f}{c.err_after:8.1f}{c.class_gain:8.1f}  {c.class_name:<10}"
+        nats = f"{c.class_gain:8.1f}" if c.class_gain else f"{'-':>8}"  # not computed at --class-weight 0
+        lines.append(f"{i:<5}{c.gain:7.1f}{c.err_now:8.1f}{c.err_after:8.1f}{nats}  {c.class_name:<10}"
                      f"{c.prob_below:5.2f}  "
                      f"{c.psi_mean:6.3f}  {pt:<26} {c.describe()}")
     return "\n".join(lines)

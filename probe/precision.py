@@ -146,7 +146,8 @@ def recommend(noise_n: float, rate_hz: float, config: Any, goals: Goals = Goals(
               envelope: Envelope = Envelope()) -> Recommendation:
     """The shortest probe (in time) whose predicted worst case meets ``goals`` for a sensor of
     ``noise_n`` (N) at ``rate_hz``: drag speeds of :data:`SPEEDS_MM_S` no faster than ``config``'s,
-    tare lengths of :data:`TARES_S` no shorter than ``config``'s. The contact force is left as it is
+    tare lengths of :data:`TARES_S` no shorter than ``config``'s, within ``safety.max_duration_s``
+    (the config's nominal probe). The contact force is left as it is
     (it must suit the surface: raising it helps both coefficients, see docs/probe.md). When no
     setting meets the goals, the one with the smallest worst case relative to the goals."""
     _check_noise(noise_n, rate_hz)
@@ -159,6 +160,8 @@ def recommend(noise_n: float, rate_hz: float, config: Any, goals: Goals = Goals(
         for t in tares:
             cfg = dataclasses.replace(config, drag=dataclasses.replace(config.drag, speed_mm_s=v),
                                       tare=dataclasses.replace(config.tare, duration_s=t))
+            if cfg.nominal_duration_s() > cfg.safety.max_duration_s:
+                continue  # feelit probe would refuse it (safety.max_duration_s)
             p = predict(noise_n, rate_hz, cfg, envelope)
             over = {k: val for k, val, old in (("drag.speed_mm_s", v, v0), ("tare.duration_s", t, t0)) if val != old}
             if p.meets(goals) and (best is None or p.seconds < best[0]):
@@ -168,5 +171,6 @@ def recommend(noise_n: float, rate_hz: float, config: Any, goals: Goals = Goals(
                 closest = (ratio, over, p)
     if best is not None:
         return Recommendation(best[1], best[2], True)
-    assert closest is not None
+    if closest is None:  # the config's own settings are already over its time limit
+        return Recommendation({}, predict(noise_n, rate_hz, config, envelope), False)
     return Recommendation(closest[1], closest[2], False)

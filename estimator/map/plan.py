@@ -29,7 +29,7 @@ from typing import Any, Callable, Sequence
 import numpy as np
 
 from .base import Region
-from .select import RegionConfig, describe_region, majority_label, segment_labels, select_segment, surface_colours, surface_normals
+from .select import RegionConfig, describe_region, region_classes, segment_labels, select_segment, surface_colours, surface_normals
 
 log = logging.getLogger(__name__)
 
@@ -200,8 +200,7 @@ def plan_touches(smap: Any, threshold: float, *, region: RegionConfig | None = N
     # what a touch can at most remove from a voxel: its decision error, plus its weighted class entropy
     gain_v = err_v + pc.class_weight * class_entropy(uq.class_probs)[inv] if pc.class_weight > 0 else err_v
     normals = surface_normals(smap)
-    classes = (argmax if rc.class_from == "argmax" else majority_label(counts)) if rc.same_class else None
-    labels = segment_labels(vox, classes,
+    labels = segment_labels(vox, region_classes(rc, counts, lambda: argmax),
                             surface_colours(smap) if rc.colour_tol is not None else None,
                             normals if rc.normal_tol_deg is not None else None, rc)
     rejected = {"small segment": 0, "segment edge": 0, "tilted": 0, "drag leaves the segment": 0, "not valid": 0}
@@ -295,8 +294,12 @@ def plan_touches(smap: Any, threshold: float, *, region: RegionConfig | None = N
                      nodes=psi_nodes(smap.table, pc.n_nodes), class_weight=pc.class_weight)
     pb = np.array([float(pb_v[ix].mean()) if ix.size else math.nan for ix in idx_of])
     names = smap.class_names
+    # a segment's class: the argmax of its voxels' mean posterior class probabilities (as Segment's)
+    probs_v = uq.class_probs[inv]
+    seg_class = np.argmax(np.stack([np.bincount(labels, weights=probs_v[:, c], minlength=sizes.size)
+                                    for c in range(probs_v.shape[1])], axis=1), axis=1)
     out = [Candidate(point_m=tuple(float(v) for v in target[i]), normal=tuple(float(v) for v in cnormal[cand[i]]),
-                     segment=int(c_lab[cand[i]]), class_name=names[int(argmax[centre[cand[i]]])], region=regions[i],
+                     segment=int(c_lab[cand[i]]), class_name=names[int(seg_class[c_lab[cand[i]]])], region=regions[i],
                      gain=float(tv.gain[i]), err_now=float(tv.err_now[i]), err_after=float(tv.err_after[i]),
                      prob_below=float(pb[i]), psi_mean=float(tv.psi_mean[i]), class_gain=float(tv.class_gain[i]))
            for i in range(len(regions))]

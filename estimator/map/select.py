@@ -3,11 +3,11 @@
 A touch updates a :class:`~estimator.map.base.Region` of surface voxels:
 :func:`select_radius` (a ball), :func:`select_flood` (the connected same-class part in a
 ball, the geometric stand-in for the seed's FastSAM segment), :func:`select_mask` (what a
-pixel mask sees in a frame) and :func:`segments` (the whole surface split into connected
-same-class parts). The functions read the surface snapshot of a grid
+pixel mask sees in a frame) and :func:`segments` (the whole surface split into parts, by the
+labels of :func:`segment_labels`). The functions read the surface snapshot of a grid
 (:class:`Surface`: ``config``, ``surface_snapshot()``, ``surface_tree()``, as
-:class:`~estimator.map.integrate.VoxelGrid` has them); the class of a voxel comes from
-the caller (its current posterior argmax).
+:class:`~estimator.map.integrate.VoxelGrid` has them); :func:`select_flood`'s class of a voxel
+comes from the caller (its current posterior argmax).
 
 Regions without ground truth (:class:`RegionConfig`, :func:`segment_labels`,
 :func:`select_segment`): the surface is split into parts of 26-connected voxels whose
@@ -213,7 +213,7 @@ def segments(surface: Surface, query_voxels: Callable[[np.ndarray, float | None]
     out = []
     vs = surface.config.voxel_size_m
     for cid in np.argsort(-sizes, kind="stable"):
-        if sizes[cid] < min_voxels:
+        if sizes[cid] < max(min_voxels, 1):  # part ids emptied by the edge rows have no voxels
             break
         sel = np.flatnonzero(comp == cid)
         cls = int(np.argmax(q.class_probs[sel].mean(axis=0)))
@@ -264,6 +264,10 @@ def select_mask(surface: Surface, mask: Any, frame: Frame) -> Region:
 # ---------------------------------------------------------------------------- regions without ground truth
 
 #: the 13 offsets of a voxel's 26-neighbourhood that come after it in key order (each pair once)
+_HALF_NEIGHBOURS = tuple((dx, dy, dz) for dx in (-1, 0, 1) for dy in (-1, 0, 1) for dz in (-1, 0, 1)
+                         if (dx, dy, dz) > (0, 0, 0))
+
+
 # an edge row joins across a normal change of at most this (the table's edge turns the TSDF normal
 # by 40-55 degrees; a box's faces meet at 90), and is a part with at least this share of its voxels
 # cut from another part by colour or normals alone (a one- or two-voxel-wide row: all of them; a
@@ -271,8 +275,14 @@ def select_mask(surface: Surface, mask: Any, frame: Frame) -> Region:
 _EDGE_ROW_COS = math.cos(math.radians(60.0))
 _EDGE_ROW_SHARE = 0.9
 
-_HALF_NEIGHBOURS = tuple((dx, dy, dz) for dx in (-1, 0, 1) for dy in (-1, 0, 1) for dz in (-1, 0, 1)
-                         if (dx, dy, dz) > (0, 0, 0))
+
+def region_classes(config: RegionConfig, counts: Any, argmax: Callable[[], np.ndarray]) -> np.ndarray | None:
+    """The ``classes`` :func:`segment_labels` compares under ``config``: None when ``same_class`` is
+    off, else the network's :func:`majority_label` of the (M, C) label ``counts``, or, for
+    ``class_from = "argmax"``, the posterior argmax class (``argmax()``, called only then)."""
+    if not config.same_class:
+        return None
+    return np.asarray(argmax(), dtype=np.int64) if config.class_from == "argmax" else majority_label(counts)
 
 
 def majority_label(counts: Any) -> np.ndarray:

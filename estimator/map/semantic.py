@@ -184,10 +184,7 @@ class SemanticMap(VoxelGrid):
         (:func:`estimator.map.select.segment_labels`)."""
         cfg = config or select.RegionConfig()
         vox = self.surface_snapshot()["vox"]
-        cls = None
-        if cfg.same_class:
-            cls = (self.query_voxels(vox).argmax if cfg.class_from == "argmax"
-                   else select.majority_label(self.counts_of_voxels(vox)[0]))
+        cls = select.region_classes(cfg, self.counts_of_voxels(vox)[0], lambda: self.query_voxels(vox).argmax)
         return select.segment_labels(vox, cls, self.surface_colours() if cfg.colour_tol is not None else None,
                                      self.surface_normals() if cfg.normal_tol_deg is not None else None, cfg)
 

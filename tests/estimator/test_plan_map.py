@@ -219,7 +219,8 @@ def test_edge_rows_join_the_side_they_are_on():
     x, y = vox[:, 0], vox[:, 1]
     a, b = np.array([0.8, 0.2, 0.2]), np.array([0.2, 0.2, 0.8])
     col = np.where((x < 10)[:, None], a, b)
-    # the two columns on the edge blend both colours: 0.42 from each side, over the 0.12 tolerance
+    # the two columns on the edge blend both colours: 0.30 from their own side and 0.25 from each other,
+    # both over the 0.12 tolerance
     col[x == 9] = 0.65 * a + 0.35 * b
     col[x == 10] = 0.35 * a + 0.65 * b
     normals = np.tile([0.0, 0.0, 1.0], (len(vox), 1))
@@ -275,21 +276,55 @@ def test_a_patch_vision_cannot_resolve_stays_one_region():
     assert largest_share(by_labels) > 0.97
 
 
+def _old_segment_labels(vox, classes, colours, normals, colour_tol, normal_tol_deg):
+    """The region rule of sessions logged before 2026-12-18, written out again (commit 0724a44's
+    segment_labels): neighbours join when class, colour and normal all agree; no edge rows."""
+    import math
+
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    from estimator.map.base import pack_keys
+
+    n = vox.shape[0]
+    keys = pack_keys(vox)
+    rows, cols = [], []
+    for dx in (-1, 0, 1):
+        for dy in (-1, 0, 1):
+            for dz in (-1, 0, 1):
+                if (dx, dy, dz) <= (0, 0, 0):
+                    continue
+                nk = pack_keys(vox + np.array([dx, dy, dz]))
+                pos = np.minimum(np.searchsorted(keys, nk), n - 1)
+                hit = keys[pos] == nk
+                hit &= classes[pos] == classes
+                hit &= np.sum((colours[pos] - colours) ** 2, axis=1) <= colour_tol ** 2
+                hit &= ~(np.sum(normals[pos] * normals, axis=1) < math.cos(math.radians(normal_tol_deg)))
+                rows.append(np.flatnonzero(hit))
+                cols.append(pos[hit])
+    r, c = np.concatenate(rows), np.concatenate(cols)
+    _, comp = connected_components(coo_matrix((np.ones(r.size), (r, c)), shape=(n, n)), directed=False)
+    return comp
+
+
 def test_the_rule_of_older_sessions_is_kept_for_their_replay(world):
     """Sessions logged before the labels rule replay with theirs (probe.replay.map_rebuild's legacy
-    defaults): class from the posterior argmax and no edge rows. On this map the two rules differ."""
+    defaults): the class from the posterior argmax and no edge rows, the same parts as the old code.
+    On this map the two rules differ."""
+    from estimator.map.select import surface_colours, surface_normals
     from probe.replay.map_rebuild import _LEGACY_REGION
 
     _, _, smap = world
-    old = smap.segment_labels(RegionConfig(**_LEGACY_REGION))
-    new = smap.segment_labels(RegionConfig())
-    assert not np.array_equal(old, new)
-    # the legacy rule is the bare class / colour / normal graph over the posterior's argmax
-    from estimator.map.select import segment_labels, surface_colours, surface_normals
-
+    legacy = RegionConfig(**_LEGACY_REGION)
+    old = smap.segment_labels(legacy)
     vox = smap.surface_voxels()
-    again = segment_labels(vox, smap.query_voxels(vox).argmax, surface_colours(smap), surface_normals(smap),
-                           RegionConfig(edge_rows=False))
-    np.testing.assert_array_equal(old, again)
+    ref = _old_segment_labels(vox, smap.query_voxels(vox).argmax, surface_colours(smap), surface_normals(smap),
+                              legacy.colour_tol, legacy.normal_tol_deg)
+    # the same partition (component numbering may differ): each part of one is one part of the other
+    pairs = np.unique(np.stack([old, ref], axis=1), axis=0)
+    assert len(pairs) == len(np.unique(old)) == len(np.unique(ref))
+    new = smap.segment_labels(RegionConfig())
+    both = np.unique(np.stack([old, new], axis=1), axis=0)
+    assert not len(both) == len(np.unique(old)) == len(np.unique(new))  # different partitions
     with pytest.raises(ValueError, match="class_from"):
         RegionConfig(class_from="posterior")

@@ -73,6 +73,11 @@ class Case:
     tare_s: float = 1.0
 
     @property
+    def rate_hz(self) -> float:
+        """The wrench rate: the flange sensor's 1 kHz or the UR built-in sensor's 500 Hz."""
+        return 500.0 if self.sensor == "ur" else 1000.0
+
+    @property
     def label(self) -> str:
         return f"{self.mu_s:.2f}/{self.mu_k:.2f} {self.sensor} {self.noise_n:g} N"
 
@@ -145,7 +150,7 @@ def generate(case: Case) -> Generated:
     cog = np.array([u(-0.01, 0.01), u(-0.01, 0.01), u(0.03, 0.08)])
     ph = u(0, 2 * math.pi, 4)
     ur = case.sensor == "ur"
-    fs = 500.0 if ur else 1000.0
+    fs = case.rate_hz
 
     # ------------------------------------------------------------------ timeline (true seconds)
     t_tare0 = (0.05, 0.05 + case.tare_s)
