@@ -21,7 +21,7 @@ import sys
 import time
 from typing import Any
 
-__all__ = ["register"]
+__all__ = ["register", "precision_report", "sensor_precision"]
 
 
 def _positive(text: str) -> float:
@@ -155,6 +155,29 @@ def precision_report(noise_n: float, rate_hz: float, cfg: Any, goals: Any, env: 
                  f"{q.seconds:.0f} s a probe instead of {p.seconds:.0f} s)"
                  + ("" if r.met else "; a higher load.target_force_n helps both, if the surface allows it"))
     return "\n".join(lines)
+
+
+#: how long the sensor is read at rest before the plan is confirmed, for its noise (s)
+PRECISION_WINDOW_S = 0.5
+
+
+def sensor_precision(ft: Any, cfg: Any, window_s: float = PRECISION_WINDOW_S) -> str:
+    """The sensor's noise over ``window_s`` at rest (the noisiest force axis), and what it means for
+    these probe settings (:func:`feelit.check_cmd.precision_report`: the worst-case errors, and the
+    settings that reach the default goals when these do not). Nothing moves."""
+    import numpy as np
+
+    from probe.precision import Goals
+
+    with ft.subscribe(maxsize=100_000) as sub:
+        t0 = time.monotonic()
+        time.sleep(window_s)
+        samples = sub.drain()
+        elapsed = time.monotonic() - t0
+    if len(samples) < 10:
+        return f"sensor noise: only {len(samples)} samples in {window_s:g} s at rest: no precision estimate"
+    w = np.array([s.wrench()[:3] for s in samples])
+    return precision_report(float(np.max(w.std(axis=0, ddof=1))), len(samples) / elapsed, cfg, Goals())
 
 
 def _arm_cmd(args: argparse.Namespace) -> int:

@@ -59,6 +59,8 @@ def look_touch_cmd(args: argparse.Namespace) -> int:
     from probe.targets import check_targets, load_targets, parse_at
 
     from probe.plan import plan_config, plan_next
+
+    from .check_cmd import sensor_precision
     from probe.replay.map_rebuild import LOOK_FRAME_PREFIX, MAP_SUMMARY, frame_metadata, map_summary
     from .look import _segmenter, open_any_camera
     from .look_session import (LabelsOnly, confirm, demo_scene, format_views, mock_camera_on, run_look, save_map,
@@ -195,6 +197,7 @@ def look_touch_cmd(args: argparse.Namespace) -> int:
             world=getattr(args, "mock_world", None), ft_stale_s=cfg.safety.ft_stale_s,
             controller_force_ceiling_n=controller_ceiling(cfg), rt_priority=int(cfg.safety.rt_priority)))
         arm.check_ready()
+        print(sensor_precision(ft, cfg))  # 0.5 s at rest: what this sensor's noise allows
         cam = seg = None
         if args.look:
             cam = mock_camera_on(arm, scene, _mock_size(args.camera), keep=len(views) + 8) if args.mock \

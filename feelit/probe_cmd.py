@@ -30,6 +30,7 @@ from typing import Any
 
 from .cell import (check_log_dir as _check_log_dir, config_from_args, format_relaxed, hardware,
                    log_above as _log_above, mock_world, open_map as _open_map, record_streams as _record_streams)
+from .check_cmd import sensor_precision
 from .guard import controller_ceiling
 from .regions import add_region_arguments, region_config
 
@@ -196,6 +197,7 @@ def probe_cmd(args: argparse.Namespace) -> int:
     with stop_signals(), _log_above(line), _hardware(args) as (arm, ft, clock, rig):
         arm.check_ready()
         print(format_plan(cfg, targets, arm.info, ft.info, regions))
+        print(sensor_precision(ft, cfg))  # 0.5 s at rest: what this sensor's noise allows
         world = args.mock_world
         if world is not None:
             print(f"mock cell: {world.describe()}")

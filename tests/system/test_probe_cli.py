@@ -79,6 +79,13 @@ def test_dry_run_moves_nothing(tmp_path, ur_host):
     assert r.returncode == 0, r.stderr
     assert "dry run: everything checked, nothing moved" in r.stdout
     assert not (tmp_path / "x.mcap").exists()
+    # the sensor's noise at rest, and what it allows, before anything could move: the mock RFT's
+    # 0.05 N of noise (mock_hw.world: ft_noise_force_n) at about 1 kHz meets the default goals at the
+    # default settings
+    line = next(ln for ln in r.stdout.splitlines() if ln.startswith("precision of a probe at 10 N, 10 mm/s"))
+    noise = float(line.split("this noise (")[1].split(" N")[0])
+    assert 0.03 <= noise <= 0.08, line
+    assert "goals (static 0.02, kinetic 0.01) met at these settings" in r.stdout
 
 
 def test_no_terminal_and_no_yes_refuses_to_move(tmp_path, ur_host):
