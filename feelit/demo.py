@@ -185,7 +185,9 @@ def run_demo(opts: DemoOptions, out: TextIO | None = None) -> dict[str, Any]:
     from probe.answer import table_metadata, vision_metadata
     from probe.config import ProbeConfig, Target
     from probe.filtering import FilteredWrenchLog
-    from probe.plan import plan_next
+    from estimator.map.select import RegionConfig
+    from probe.plan import plan_config, plan_next
+    from probe.replay.map_rebuild import LOOK_FRAME_PREFIX, MAP_SUMMARY, frame_metadata, map_summary
     from probe.session import RegionTracker, SessionOutcome, StatusPrinter, run_session
 
     from mock_hw.rig import MockRig, RigConfig
@@ -213,10 +215,17 @@ def run_demo(opts: DemoOptions, out: TextIO | None = None) -> dict[str, Any]:
     cfg = ProbeConfig().with_overrides({**relaxed, **dict(opts.probe_overrides)})
     rig_cfg = RigConfig(host=opts.host, patches=tuple(scene.world_patches()), seed=opts.seed, speed=opts.speed,
                         ft_rate_hz=500)
+    region_cfg = RegionConfig()
     meta = {
+        # "auto" and "threshold", with the map, region and plan configs and the frames' records below:
+        # what `feelit replay` needs to rebuild the map from the logged frames and to plan again
         "session": {"command": "feelit demo", "argv": json.dumps(sys.argv), "seed": opts.seed,
-                    "views": opts.views, "speed": opts.speed, "vision": opts.vision},
+                    "views": opts.views, "speed": opts.speed, "vision": opts.vision,
+                    "auto": str(opts.targets if not opts.at else 0), "threshold": repr(float(opts.threshold))},
         "probe_config": {"json": cfg.to_json()},
+        "map_config": {"json": json.dumps(dataclasses.asdict(smap.config))},
+        "region_config": {"json": json.dumps(dataclasses.asdict(region_cfg))},
+        "plan_config": {"class_weight": repr(plan_config(cfg).class_weight)},  # what plan_next uses
         "mock_relaxation": {k: repr(v) for k, v in relaxed.items()} or {"none": ""},
         "material_table": table_metadata(table),
         "scene_truth": {"patches": json.dumps([{"name": p.name, "class": p.class_name, "mu": p.mu,
@@ -245,14 +254,13 @@ def run_demo(opts: DemoOptions, out: TextIO | None = None) -> dict[str, Any]:
             print(f"live view: {view.url} (Foxglove: open connection, Foxglove WebSocket; layout "
                   f"docs/foxglove/feelit.json)", file=out, flush=True)
         clock = rig.clock
-        from estimator.map.select import RegionConfig, describe_region
+        from estimator.map.select import describe_region
 
         from .calibrate_cmd import MOCK_T_TOOL_CAMERA
         from .guard import controller_ceiling
         from .look import SegNetSegmenter
         from .look_session import LabelsOnly, check_views, generate_views, mock_camera_on, pose_matrix, run_look
 
-        region_cfg = RegionConfig()
         tracker = RegionTracker(table, threshold=opts.threshold, smap=smap, region=region_cfg)
         at_targets = [Target(xyz, region_id=f"at{j}") for j, xyz in enumerate(opts.at)]
         for t in at_targets:
@@ -291,6 +299,9 @@ def run_demo(opts: DemoOptions, out: TextIO | None = None) -> dict[str, Any]:
                     slog.add_device_info(cam.info.device, "camera")
                     look = run_look(arm, ft, cam, cfg, views, T_tc, LabelsOnly(SegNetSegmenter(cam, seg_cfg)), smap,
                                     slog=routine_log(live), class_names=table.names, clock=clock)
+                for k, (f, mf) in enumerate(zip(look.camera_frames, look.map_frames)):
+                    slog.add_metadata(f"{LOOK_FRAME_PREFIX}{k}", frame_metadata(k, f, mf))
+                slog.add_metadata(MAP_SUMMARY, map_summary(smap))  # what `feelit replay` rebuilds from the frames
                 if look.abort is not None:
                     raise RuntimeError(f"demo: the look stopped: {look.abort.kind}: {look.abort.detail}")
                 t_map = time.monotonic() - t0
@@ -331,6 +342,8 @@ def run_demo(opts: DemoOptions, out: TextIO | None = None) -> dict[str, Any]:
                         break
             health = ft.health()
         after = evaluate_map(scene, smap, opts.threshold)
+        slog.add_metadata("feelit.session_result", {
+            "targets": json.dumps([{"region_id": t.region_id, "point_m": list(t.point_m)} for t in targets])})
         slog.add_metadata("demo_result", {"vision_accuracy": after.vision_accuracy,
                                           "posterior_accuracy": after.posterior_accuracy,
                                           "ft_health": json.dumps(dataclasses.asdict(health))})

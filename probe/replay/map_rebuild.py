@@ -101,6 +101,7 @@ def rebuild_map(reader: Any) -> tuple[Any, Any]:
     """``(SemanticMap, MaterialTable)`` rebuilt from the logged frames (see the module docstring).
     ValueError when the log lacks what the rebuild needs."""
     from estimator.map import Frame, MapConfig, SemanticMap
+    from probe.answer import vision_from_metadata
 
     from .beliefs import table_from_metadata
 
@@ -110,7 +111,9 @@ def rebuild_map(reader: Any) -> tuple[Any, Any]:
         if key not in meta:
             raise ValueError(f"the log has look frames but no {key} metadata")
     table = table_from_metadata(meta["material_table"])
-    smap = SemanticMap(table, MapConfig(**json.loads(meta["map_config"]["json"])))
+    # the vision model the session fused the labels with (a calibrated one changes every belief)
+    vision = vision_from_metadata(meta["vision_model"]) if "vision_model" in meta else None
+    smap = SemanticMap(table, MapConfig(**json.loads(meta["map_config"]["json"])), vision=vision)
     images: dict[str, dict[int, Any]] = {}
     for topic in ("/camera/color", "/camera/depth", "/camera/labels"):
         images[topic] = {m.msg.stamp_ns: m.msg for m in decoded(reader, topic)}

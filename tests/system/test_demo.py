@@ -88,6 +88,13 @@ def test_demo_log_passes_replay_check(demo_run):
     # an aborted (then retried) probe has no result to recompute
     assert len(results) == summary["n_probes"] - len(summary["aborts"]) and all("bit-equal" in ln for ln in results)
     assert len(beliefs) == summary["n_accepted"] and all("bit-equal" in ln for ln in beliefs)
+    # and the map was rebuilt from the logged frames (with the logged vision model), every plan made
+    # again on it and every touch applied again: the same label counts, targets and touched voxels
+    assert any(ln.startswith("map from ") and " yes " in ln for ln in lines), r.stdout[-3000:]
+    plans = [ln for ln in lines if ln.startswith("plan ")]
+    rebuilt = [ln for ln in lines if ln.startswith("rebuilt map touch ")]
+    assert len(plans) == len(summary["targets"]) and all(" yes " in ln for ln in plans), r.stdout[-3000:]
+    assert len(rebuilt) == summary["n_accepted"] and all(" yes " in ln for ln in rebuilt), r.stdout[-3000:]
 
 
 def test_demo_log_passes_the_doctor_checks_and_is_logged_throughout(demo_run):
