@@ -193,7 +193,13 @@ class PipeBus(can.BusABC):
                     raise can.CanOperationError(f"feelit_pipe {self._path}: not connected")
                 select.select([self._server], [], [], 0.05 if wait is None else min(wait, 0.05))
             else:
-                r, _, _ = select.select([peer], [], [], wait)
+                try:
+                    r, _, _ = select.select([peer], [], [], wait)
+                except (OSError, ValueError):
+                    # the sending thread closed this peer (its client went away) after we took it
+                    if self._peer is peer and not self._closed.is_set():
+                        raise
+                    r = [peer]
                 if r:
                     try:
                         data = peer.recv(65536)
@@ -202,7 +208,10 @@ class PipeBus(can.BusABC):
                     except ConnectionResetError:
                         data = b""  # the other end closed with frames of ours unread
                     except OSError as e:
-                        raise can.CanOperationError(f"feelit_pipe {self._path}: receive failed: {e}") from e
+                        if self._peer is not peer or self._closed.is_set():
+                            data = b""  # closed under us by the sending thread or by shutdown: the link is gone
+                        else:
+                            raise can.CanOperationError(f"feelit_pipe {self._path}: receive failed: {e}") from e
                     if data == b"":
                         if self._listen:
                             with self._lock:

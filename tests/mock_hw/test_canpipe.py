@@ -67,3 +67,31 @@ def test_the_other_end_closing_is_an_error_for_the_client(link):
 def test_nobody_listening_is_an_initialisation_error(tmp_path):
     with pytest.raises(can.CanInitializationError, match="nobody listens"):
         PipeBus(str(tmp_path / "none.sock"), connect_timeout_s=0.1)
+
+
+def test_a_peer_closed_by_the_sending_thread_during_a_receive_is_a_lost_link_not_an_error(link):
+    """The device side's sending thread drops a client whose socket failed (mock_hw.canpipe._flush)
+    while the command thread waits in recv on that same socket: the wait ends as a link that went
+    away (the device listens for the next client), not as an EBADF traceback. Seen once when Ctrl-C
+    reached a whole probe session's process group (tests/system/test_probe_cli.py)."""
+    import threading
+
+    dev, cli = link
+    cli.send(can.Message(arbitration_id=0x64, data=b"\x0b", is_extended_id=False))
+    assert dev.recv(1.0) is not None  # the device has its client
+    errors: list[BaseException] = []
+
+    def wait() -> None:
+        try:
+            dev.recv(1.0)
+        except BaseException as e:  # noqa: BLE001 - the test reports whatever escaped
+            errors.append(e)
+
+    t = threading.Thread(target=wait)
+    t.start()
+    time.sleep(0.2)  # the receiver is in its select() on the client's socket
+    with dev._lock:  # what _flush does when a send to the client fails
+        peer, dev._peer = dev._peer, None
+    peer.close()
+    t.join(3.0)
+    assert not t.is_alive() and errors == []
