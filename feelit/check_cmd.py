@@ -123,11 +123,18 @@ def _ft_cmd(args: argparse.Namespace) -> int:
         print(f"noise (sd over the window): fx fy fz {sd[0]:.3f} {sd[1]:.3f} {sd[2]:.3f} N, "
               f"tx ty tz {sd[3]:.4f} {sd[4]:.4f} {sd[5]:.4f} Nm")
         print(f"mean (raw): {_fmt6(w.mean(axis=0))}")
-        print(precision_report(float(np.max(sd[:3])), rate, cfg, goals, envelope))  # the noisiest force axis
+        print(precision_report(force_noise_n(w), rate, cfg, goals, envelope))
     else:
         print("no samples in the window: is the sensor streaming?", file=sys.stderr)
         return 3
     return 0
+
+
+def force_noise_n(wrenches: Any) -> float:
+    """The noise a probe sees from (N, 6) wrench samples at rest: the sd of the noisiest force axis (N)."""
+    import numpy as np
+
+    return float(np.max(np.asarray(wrenches, dtype=np.float64)[:, :3].std(axis=0, ddof=1)))
 
 
 def precision_report(noise_n: float, rate_hz: float, cfg: Any, goals: Any, env: Any = None) -> str:
@@ -176,8 +183,8 @@ def sensor_precision(ft: Any, cfg: Any, window_s: float = PRECISION_WINDOW_S) ->
         elapsed = time.monotonic() - t0
     if len(samples) < 10:
         return f"sensor noise: only {len(samples)} samples in {window_s:g} s at rest: no precision estimate"
-    w = np.array([s.wrench()[:3] for s in samples])
-    return precision_report(float(np.max(w.std(axis=0, ddof=1))), len(samples) / elapsed, cfg, Goals())
+    return precision_report(force_noise_n(np.array([s.wrench() for s in samples])), len(samples) / elapsed, cfg,
+                            Goals())
 
 
 def _arm_cmd(args: argparse.Namespace) -> int:

@@ -182,12 +182,12 @@ def run_demo(opts: DemoOptions, out: TextIO | None = None) -> dict[str, Any]:
     from estimator.map import MapConfig, SemanticMap
     from estimator.map.export import export_ply, export_topdown
     from logs import SessionLog
+    from estimator.map.select import RegionConfig
     from probe.answer import table_metadata, vision_metadata
     from probe.config import ProbeConfig, Target
     from probe.filtering import FilteredWrenchLog
-    from estimator.map.select import RegionConfig
-    from probe.plan import plan_config, plan_next
-    from probe.replay.map_rebuild import LOOK_FRAME_PREFIX, MAP_SUMMARY, frame_metadata, map_summary
+    from probe.plan import describe_plan, plan_config, plan_next
+    from probe.replay.map_rebuild import add_look_metadata, targets_json
     from probe.session import RegionTracker, SessionOutcome, StatusPrinter, run_session
 
     from mock_hw.rig import MockRig, RigConfig
@@ -254,8 +254,6 @@ def run_demo(opts: DemoOptions, out: TextIO | None = None) -> dict[str, Any]:
             print(f"live view: {view.url} (Foxglove: open connection, Foxglove WebSocket; layout "
                   f"docs/foxglove/feelit.json)", file=out, flush=True)
         clock = rig.clock
-        from estimator.map.select import describe_region
-
         from .calibrate_cmd import MOCK_T_TOOL_CAMERA
         from .guard import controller_ceiling
         from .look import SegNetSegmenter
@@ -299,9 +297,7 @@ def run_demo(opts: DemoOptions, out: TextIO | None = None) -> dict[str, Any]:
                     slog.add_device_info(cam.info.device, "camera")
                     look = run_look(arm, ft, cam, cfg, views, T_tc, LabelsOnly(SegNetSegmenter(cam, seg_cfg)), smap,
                                     slog=routine_log(live), class_names=table.names, clock=clock)
-                for k, (f, mf) in enumerate(zip(look.camera_frames, look.map_frames)):
-                    slog.add_metadata(f"{LOOK_FRAME_PREFIX}{k}", frame_metadata(k, f, mf))
-                slog.add_metadata(MAP_SUMMARY, map_summary(smap))  # what `feelit replay` rebuilds from the frames
+                add_look_metadata(slog, look.camera_frames, look.map_frames, smap)  # what `feelit replay` rebuilds
                 if look.abort is not None:
                     raise RuntimeError(f"demo: the look stopped: {look.abort.kind}: {look.abort.detail}")
                 t_map = time.monotonic() - t0
@@ -322,10 +318,7 @@ def run_demo(opts: DemoOptions, out: TextIO | None = None) -> dict[str, Any]:
                             n_planned = opts.targets
                             continue
                         n_planned += 1
-                        print(f"plan {tgt.region_id}: expected wrong decisions {cand.err_now:.1f} -> {cand.err_after:.1f} "
-                              f"voxels, class information {cand.class_gain:.0f} voxel-nats (gain {cand.gain:.1f}) at "
-                              f"{[round(v, 3) for v in tgt.point_m]} on "
-                              f"{cand.class_name}; updates {describe_region(cand.region, tgt.point_m)}", file=out)
+                        print(describe_plan(tgt, cand), file=out)
                     elif at_targets:
                         tgt = at_targets.pop(0)
                     else:
@@ -342,8 +335,7 @@ def run_demo(opts: DemoOptions, out: TextIO | None = None) -> dict[str, Any]:
                         break
             health = ft.health()
         after = evaluate_map(scene, smap, opts.threshold)
-        slog.add_metadata("feelit.session_result", {
-            "targets": json.dumps([{"region_id": t.region_id, "point_m": list(t.point_m)} for t in targets])})
+        slog.add_metadata("feelit.session_result", {"targets": targets_json(targets)})
         slog.add_metadata("demo_result", {"vision_accuracy": after.vision_accuracy,
                                           "posterior_accuracy": after.posterior_accuracy,
                                           "ft_health": json.dumps(dataclasses.asdict(health))})

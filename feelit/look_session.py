@@ -383,7 +383,7 @@ def look_views_cmd(args: Any) -> int:
     from perception.calib_file import read_calibration
     from perception.segment import labels_from_probs, parse_segmenter_spec
     from probe.answer import table_metadata
-    from probe.replay.map_rebuild import LOOK_FRAME_PREFIX, MAP_SUMMARY, frame_metadata, map_summary
+    from probe.replay.map_rebuild import add_look_metadata
 
     from .look import _segmenter, _seed, open_any_camera
     from .cell import check_log_dir as _check_log_dir, config_from_args, format_relaxed, hardware
@@ -484,10 +484,7 @@ def look_views_cmd(args: Any) -> int:
             outcome = run_look(arm, ft, cam, cfg, views, T_tc, LabelsOnly(seg), smap, slog=routine_log(slog),
                                class_names=table.names, settle_s=args.settle, latency_s=latency_s, clock=clock,
                                out=sys.stdout)
-        for k, (f, mf) in enumerate(zip(outcome.camera_frames, outcome.map_frames)):
-            slog.add_metadata(f"{LOOK_FRAME_PREFIX}{k}", frame_metadata(k, f, mf))
-        if smap is not None:
-            slog.add_metadata(MAP_SUMMARY, map_summary(smap))  # what `feelit replay` rebuilds from the frames
+        add_look_metadata(slog, outcome.camera_frames, outcome.map_frames, smap)  # what `feelit replay` rebuilds
         if outcome.abort is not None:
             slog.add_metadata("feelit.session_end", {"reason": f"{outcome.abort.kind}: {outcome.abort.detail}"})
     n = len(outcome.map_frames)

@@ -58,10 +58,10 @@ def look_touch_cmd(args: argparse.Namespace) -> int:
     from probe.signals import StopSignal, stop_signals
     from probe.targets import check_targets, load_targets, parse_at
 
-    from probe.plan import plan_config, plan_next
+    from probe.plan import describe_plan, plan_config, plan_next
+    from probe.replay.map_rebuild import add_look_metadata, targets_json
 
     from .check_cmd import sensor_precision
-    from probe.replay.map_rebuild import LOOK_FRAME_PREFIX, MAP_SUMMARY, frame_metadata, map_summary
     from .look import _segmenter, open_any_camera
     from .look_session import (LabelsOnly, confirm, demo_scene, format_views, mock_camera_on, run_look, save_map,
                                segmenter_identity, ur_pose, views_for, views_metadata)
@@ -225,9 +225,7 @@ def look_touch_cmd(args: argparse.Namespace) -> int:
                 raw_log.add_device_info(cam.info.device, "camera")
                 look = run_look(arm, ft, cam, cfg, views, T_tc, LabelsOnly(seg), smap, slog=rlog,
                                 class_names=table.names, settle_s=args.settle, clock=clock, out=sys.stdout)
-                for k, (f, mf) in enumerate(zip(look.camera_frames, look.map_frames)):
-                    raw_log.add_metadata(f"{LOOK_FRAME_PREFIX}{k}", frame_metadata(k, f, mf))
-                raw_log.add_metadata(MAP_SUMMARY, map_summary(smap))
+                add_look_metadata(raw_log, look.camera_frames, look.map_frames, smap)
                 if look.map_frames:
                     save_map(smap, map_out, record)
                 print(f"look: {len(look.map_frames)} of {len(views)} frames integrated, "
@@ -246,11 +244,7 @@ def look_touch_cmd(args: argparse.Namespace) -> int:
                     if tgt is None:
                         print("planner: no valid candidate left")
                         break
-                    print(f"plan {tgt.region_id}: expected wrong decisions {cand.err_now:.1f} -> "
-                          f"{cand.err_after:.1f} voxels, class information {cand.class_gain:.0f} voxel-nats "
-                          f"(gain {cand.gain:.1f}) at "
-                          f"{[round(v, 3) for v in tgt.point_m]} on {cand.class_name}; updates "
-                          f"{describe_region(cand.region, tgt.point_m)}")
+                    print(describe_plan(tgt, cand))
                 else:
                     tgt = todo.pop(0)
                     print(f"target {tgt.region_id}: updates {describe_region(tracker.preview(tgt.point_m), tgt.point_m)}")
@@ -277,7 +271,7 @@ def look_touch_cmd(args: argparse.Namespace) -> int:
         err_after = _expected_errors(smap, threshold)
         raw_log.add_metadata("feelit.session_result", {
             "expected_wrong_before": repr(err_before), "expected_wrong_after": repr(err_after),
-            "targets": json.dumps([{"region_id": t.region_id, "point_m": list(t.point_m)} for t in chosen])})
+            "targets": targets_json(chosen)})
     _report(smap, scene, chosen, threshold, report_dir, err_before, err_after, outcome, log_path, map_out)
     if outcome.stopped_early or outcome.n_ok == 0:
         return 4

@@ -12,7 +12,7 @@ import numpy as np
 
 from .config import ProbeConfig, Target
 
-__all__ = ["plan_config", "target_validator", "plan_next"]
+__all__ = ["plan_config", "target_validator", "plan_next", "describe_plan"]
 
 
 def plan_config(cfg: ProbeConfig, **kw: Any) -> Any:
@@ -49,3 +49,14 @@ def plan_next(smap: Any, cfg: ProbeConfig, threshold: float, region: Any, index:
         return None, None
     best = plan.candidates[0]
     return Target(best.point_m, best.normal, region_id=f"plan{index}"), best
+
+
+def describe_plan(target: Any, cand: Any) -> str:
+    """One line for a planned touch (:func:`plan_next`'s pair): the expected wrong decisions before
+    and after, the class information, the gain, the point, the class and the region it updates."""
+    from estimator.map.select import describe_region
+
+    return (f"plan {target.region_id}: expected wrong decisions {cand.err_now:.1f} -> {cand.err_after:.1f} voxels, "
+            f"class information {cand.class_gain:.0f} voxel-nats (gain {cand.gain:.1f}) at "
+            f"{[round(v, 3) for v in target.point_m]} on {cand.class_name}; updates "
+            f"{describe_region(cand.region, target.point_m)}")

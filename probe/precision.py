@@ -22,9 +22,10 @@ tares of ``T`` s each:
 The worst of 20 probes is about ``WORST_FACTOR`` sd (measured 2.2-2.7 on the bench's rows). The
 worst case of the envelope is taken: the stiffest tip, and the lower or the upper end of the
 static coefficient (a short ramp at the lower, the Fn term at the upper) for the static, the
-highest kinetic coefficient for the kinetic. At the default settings this predicts the bench's
-median static sd of the 0.15 row to 0 % (0.5 N) and the 1.0 row to within 3 % (1.5 N); for the
-rows between it is high by up to 30 % (their tips are not all the stiffest).
+highest kinetic coefficient for the kinetic. Against the bench's median reported static sd at the
+default settings (each row's own coefficient, the stiffest tip): 0.97-1.36 times it on the flange
+sensor at 0.5 and 1.5 N (0.15 row at 0.5 N: 1.00), 0.69-1.61 times on the UR sensor (its 1.0
+row is the one underestimated; the envelope's maximum over both ends of mu_s still exceeds it).
 """
 from __future__ import annotations
 
@@ -36,13 +37,15 @@ from typing import Any
 __all__ = ["Envelope", "Goals", "Prediction", "Recommendation", "predict", "recommend",
            "STATIC_FACTOR", "FN_FACTOR", "KINETIC_FACTOR", "WORST_FACTOR"]
 
-#: the static sd over the stick line's end alone: 1.0-1.26 on the bench's rows (slip location, Fn)
+#: the static sd over the stick line's end alone: 1.02-1.26 where measured (the 0.15 row at 0.5 N at
+#: three settings; the rest is the slip location)
 STATIC_FACTOR = 1.25
-#: Fn at the slip point, rms error over sigma at 10 mm/s (0.12-0.15 on the bench's rows)
+#: Fn at the slip point, rms error over sigma at 10 mm/s (0.08-0.20 over the bench's 0.5 and 1.5 N
+#: flange rows, median 0.11: docs/readme/friction2.md)
 FN_FACTOR = 0.13
 #: the kinetic se over the white-noise bound: within 15 % (ripple, Fn coupling)
 KINETIC_FACTOR = 1.15
-#: the worst of 20 errors over the row's median sd (2.2-2.7 measured)
+#: the worst of 20 errors over the row's median sd (typically 2.2-2.5, up to 2.7 seen)
 WORST_FACTOR = 2.5
 _TARE_WEIGHT = 0.71  # sqrt((1 - f)^2 + f^2) at f = 1/2: the drag half-way between the two tares
 _KINETIC_LOST_M = 0.007  # drag travel before steady sliding is counted (5 mm start + the onset margin)

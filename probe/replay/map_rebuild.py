@@ -43,7 +43,7 @@ from .base import Comparison, Recomputer
 from .probe_results import cached_friction
 
 __all__ = ["RECOMPUTER", "recompute_map_rebuild", "rebuild_map", "map_summary", "frame_metadata",
-           "LOOK_FRAME_PREFIX", "MAP_SUMMARY"]
+           "add_look_metadata", "targets_json", "LOOK_FRAME_PREFIX", "MAP_SUMMARY"]
 
 log = logging.getLogger(__name__)
 
@@ -81,6 +81,21 @@ def frame_metadata(k: int, camera_frame: Any, map_frame: Any) -> dict[str, str]:
             "host_ns": str(camera_frame.host_ns),
             "pose": json.dumps([float(v) for v in np.asarray(map_frame.pose, dtype=np.float64).reshape(-1)]),
             "intrinsics": json.dumps([float(v) for v in np.asarray(map_frame.intrinsics, np.float64).reshape(-1)])}
+
+
+def add_look_metadata(slog: Any, camera_frames: Any, map_frames: Any, smap: Any = None) -> None:
+    """Write what this recomputer rebuilds a map from: one :func:`frame_metadata` record per
+    integrated frame and, with ``smap``, its :func:`map_summary` (``slog.add_metadata``)."""
+    for k, (f, mf) in enumerate(zip(camera_frames, map_frames)):
+        slog.add_metadata(f"{LOOK_FRAME_PREFIX}{k}", frame_metadata(k, f, mf))
+    if smap is not None:
+        slog.add_metadata(MAP_SUMMARY, map_summary(smap))
+
+
+def targets_json(targets: Any) -> str:
+    """The ``targets`` entry of a session's ``feelit.session_result``: the region id and point of
+    each target, in the order probed (the plans this recomputer compares)."""
+    return json.dumps([{"region_id": t.region_id, "point_m": list(t.point_m)} for t in targets])
 
 
 def _image(msg: Any) -> np.ndarray:

@@ -33,7 +33,7 @@ def test_the_static_noise_floor_matches_what_the_extraction_reports(row, mu_s, n
     # the row's own coefficient, the stiffest tip of the generator's range (the envelope's worst case)
     predicted = predict(noise, rate, cfg, Envelope(mu_s, mu_s, 1.0, 3000.0)).static_sd
     # the generator draws the tip from 300-3000 N/m, so the median probe is softer than the envelope:
-    # the prediction may be high, never far low
+    # the prediction may be high, never far low (measured on these 8 seeds: 0.94 and 1.37 times)
     assert 0.75 * measured <= predicted <= 1.6 * measured, (predicted, measured)
 
 
